@@ -1,0 +1,59 @@
+"""One place that initialises Mitsuba 3 / Dr.Jit for the whole package.
+
+Call :func:`mitsuba` to get the ``mitsuba`` module with a variant set. The variant is, in order:
+``TILEGEN_VARIANT`` if set, ``cuda_ad_rgb`` when a CUDA device is usable, else ``llvm_ad_rgb``.
+A suitable libLLVM is located first (see :mod:`tilegen_mi._llvm`), so Dr.Jit never aborts on an old LLVM.
+"""
+from __future__ import annotations
+
+import os
+import threading
+
+from ._llvm import LLVMNotFoundError, ensure_llvm
+
+_LOCK = threading.Lock()
+_MI = None
+
+
+def _cuda_usable() -> bool:
+    try:
+        import torch
+
+        return torch.cuda.is_available()
+    except Exception:
+        return False
+
+
+def default_variant() -> str:
+    v = os.environ.get("TILEGEN_VARIANT")
+    if v:
+        return v
+    return "cuda_ad_rgb" if _cuda_usable() else "llvm_ad_rgb"
+
+
+def mitsuba(variant: str | None = None):
+    """Return the ``mitsuba`` module with ``variant`` (default :func:`default_variant`) active.
+
+    Raises:
+        LLVMNotFoundError: for an LLVM variant when no libLLVM >= 16 can be found.
+        RuntimeError: when the variant is not available in the installed Mitsuba.
+    """
+    global _MI
+    with _LOCK:
+        variant = variant or (_MI.variant() if _MI is not None else default_variant())
+        if variant.startswith("llvm"):
+            ensure_llvm()
+        import mitsuba as mi
+
+        if mi.variant() != variant:
+            if variant not in mi.variants():
+                raise RuntimeError(f"Mitsuba variant {variant!r} is not available; have {mi.variants()}")
+            mi.set_variant(variant)
+            from .render import mitsuba_bsdf  # registers the package's BSDF plugin for this variant
+
+            mitsuba_bsdf.register(mi)
+        _MI = mi
+        return mi
+
+
+__all__ = ["mitsuba", "default_variant", "LLVMNotFoundError"]

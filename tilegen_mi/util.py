@@ -1,0 +1,106 @@
+"""Small shared helpers: seed lists, atomic writes, progress bars, JSON."""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Iterable, Iterator
+
+
+def parse_seeds(spec: str | int | Iterable[int]) -> list[int]:
+    """``"0-7"`` -> [0..7]; ``"1,4,10-12"`` -> [1, 4, 10, 11, 12]; ints and lists pass through."""
+    if isinstance(spec, int):
+        return [spec]
+    if not isinstance(spec, str):
+        return [int(s) for s in spec]
+    out: list[int] = []
+    for part in spec.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part[1:]:
+            a, b = part.split("-", 1) if not part.startswith("-") else (part, None)
+            a, b = int(a), int(b)
+            if b < a:
+                raise ValueError(f"bad seed range {part!r}: end before start")
+            out.extend(range(a, b + 1))
+        else:
+            out.append(int(part))
+    if not out:
+        raise ValueError(f"no seeds in {spec!r}")
+    return out
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary sibling path; on success it replaces ``path`` atomically, on error it is removed.
+
+    Works for files and directories alike (whatever the body creates at the yielded path).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    target = tmp / path.name
+    try:
+        yield target
+        if not target.exists():
+            raise RuntimeError(f"atomic_path: nothing was written for {path}")
+        if path.is_dir() and not path.is_symlink() and target.is_dir():
+            old = path.with_name(f".{path.name}.old-{os.getpid()}")
+            os.replace(path, old)
+            os.replace(target, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(target, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    """Write JSON atomically (indent 1, sorted keys off, non-ASCII kept)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=1, ensure_ascii=False, default=_json_default) + "\n")
+
+
+def _json_default(o):
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:
+        pass
+    if isinstance(o, Path):
+        return str(o)
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def progress(iterable=None, total=None, desc: str | None = None, disable: bool | None = None, **kw):
+    """A tqdm progress bar on stderr (quiet when stderr is not a terminal unless TILEGEN_PROGRESS=1)."""
+    from tqdm.auto import tqdm
+
+    if disable is None:
+        disable = not (sys.stderr.isatty() or os.environ.get("TILEGEN_PROGRESS") == "1")
+    return tqdm(iterable, total=total, desc=desc, disable=disable, dynamic_ncols=True, **kw)
+
+
+def repo_root() -> Path:
+    """The checkout root (holds ``scenes/``), or the TILEGEN_ROOT override."""
+    env = os.environ.get("TILEGEN_ROOT")
+    return Path(env) if env else Path(__file__).resolve().parents[1]
+
+
+def scenes_dir() -> Path:
+    return repo_root() / "scenes"
+
+
+def weights_dir() -> Path:
+    return Path(os.environ.get("TILEGEN_WEIGHTS", Path(__file__).resolve().parent / "weights"))
