@@ -1,6 +1,15 @@
-"""tilegen_mi: tileable, controllable SVBRDF generation and flash-photo capture with Mitsuba 3 in the loop."""
+"""tilegen_mi: tileable, controllable SVBRDF generation and flash-photo capture with Mitsuba 3 in the loop.
+
+Heavy modules (torch, Mitsuba) load lazily: ``tilegen_mi.Material`` imports torch on first use.
+"""
 __version__ = "0.1.0"
 
-from .maps import Material, height_to_normal  # noqa: E402  (torch only; Mitsuba is loaded lazily)
-
 __all__ = ["Material", "height_to_normal", "__version__"]
+
+
+def __getattr__(name):
+    if name in ("Material", "height_to_normal"):
+        from . import maps
+
+        return getattr(maps, name)
+    raise AttributeError(f"module 'tilegen_mi' has no attribute {name!r}")

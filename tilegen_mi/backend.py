@@ -1,7 +1,8 @@
 """One place that initialises Mitsuba 3 / Dr.Jit for the whole package.
 
 Call :func:`mitsuba` to get the ``mitsuba`` module with a variant set. The variant is, in order:
-``TILEGEN_VARIANT`` if set, ``cuda_ad_rgb`` when a CUDA device is usable, else ``llvm_ad_rgb``.
+``TILEGEN_VARIANT`` if set, ``cuda_ad_rgb`` when a CUDA device is usable by torch (so torch tensors and
+Dr.Jit arrays live on the same device and ``dr.wrap`` needs no copies), else ``llvm_ad_rgb``.
 A suitable libLLVM is located first (see :mod:`tilegen_mi._llvm`), so Dr.Jit never aborts on an old LLVM.
 """
 from __future__ import annotations
@@ -16,6 +17,7 @@ _MI = None
 
 
 def _cuda_usable() -> bool:
+    """True when torch can use a CUDA device (a CPU-only torch build always says False)."""
     try:
         import torch
 
@@ -25,17 +27,28 @@ def _cuda_usable() -> bool:
 
 
 def default_variant() -> str:
+    """``TILEGEN_VARIANT`` if set, else ``'cuda_ad_rgb'`` with a usable CUDA torch, else ``'llvm_ad_rgb'``."""
     v = os.environ.get("TILEGEN_VARIANT")
     if v:
         return v
     return "cuda_ad_rgb" if _cuda_usable() else "llvm_ad_rgb"
 
 
+def _register_plugins(mi) -> None:
+    try:
+        from .render import mitsuba_bsdf  # registers the package's BSDF plugin for this variant
+    except ModuleNotFoundError as e:  # a build without the render package: plain Mitsuba still works
+        if e.name not in ("tilegen_mi.render", "tilegen_mi.render.mitsuba_bsdf"):
+            raise
+        return
+    mitsuba_bsdf.register(mi)
+
+
 def mitsuba(variant: str | None = None):
     """Return the ``mitsuba`` module with ``variant`` (default :func:`default_variant`) active.
 
     Raises:
-        LLVMNotFoundError: for an LLVM variant when no libLLVM >= 16 can be found.
+        LLVMNotFoundError: for an LLVM variant when no libLLVM >= 16 can be found (never an abort).
         RuntimeError: when the variant is not available in the installed Mitsuba.
     """
     global _MI
@@ -43,15 +56,20 @@ def mitsuba(variant: str | None = None):
         variant = variant or (_MI.variant() if _MI is not None else default_variant())
         if variant.startswith("llvm"):
             ensure_llvm()
+        else:
+            # Dr.Jit initialises its LLVM backend on import whatever the variant; steer it when we can.
+            try:
+                ensure_llvm()
+            except LLVMNotFoundError:
+                pass
         import mitsuba as mi
 
         if mi.variant() != variant:
             if variant not in mi.variants():
-                raise RuntimeError(f"Mitsuba variant {variant!r} is not available; have {mi.variants()}")
+                raise RuntimeError(f"Mitsuba variant {variant!r} is not available; have {mi.variants()}. "
+                                   f"Unset TILEGEN_VARIANT or choose one of those.")
             mi.set_variant(variant)
-            from .render import mitsuba_bsdf  # registers the package's BSDF plugin for this variant
-
-            mitsuba_bsdf.register(mi)
+            _register_plugins(mi)
         _MI = mi
         return mi
 

@@ -30,10 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.set_defaults(_module=mod)
         try:
             importlib.import_module(mod).add_arguments(sp)
-        except ModuleNotFoundError as e:  # a feature not installed in this build
-            if e.name != mod:
-                raise
-            sp.set_defaults(_missing=str(e))
+        except Exception as e:  # one broken feature must not take the other commands down
+            sp.set_defaults(_missing=f"{type(e).__name__}: {e}")
     return p
 
 

@@ -50,10 +50,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         if not target.exists():
             raise RuntimeError(f"atomic_path: nothing was written for {path}")
         if path.is_dir() and not path.is_symlink() and target.is_dir():
-            old = path.with_name(f".{path.name}.old-{os.getpid()}")
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent)) / path.name
             os.replace(path, old)
-            os.replace(target, path)
-            shutil.rmtree(old, ignore_errors=True)
+            try:
+                os.replace(target, path)
+            except BaseException:
+                os.replace(old, path)  # put the previous folder back: never leave the target missing
+                raise
+            finally:
+                shutil.rmtree(old.parent, ignore_errors=True)
         else:
             os.replace(target, path)
     finally:

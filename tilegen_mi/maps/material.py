@@ -27,13 +27,13 @@ def height_to_normal(height: torch.Tensor, scale: float | torch.Tensor = 10.0, c
         (B, 3, H, W) unit normals, components in [-1, 1].
     """
     _check_bchw(height, 1, "height")
+    if convention not in ("gl", "dx"):
+        raise ValueError(f"normal convention must be 'gl' or 'dx', got {convention!r}")
     dx = (torch.roll(height, 1, dims=3) - torch.roll(height, -1, dims=3)) * 0.5
     dy = (torch.roll(height, 1, dims=2) - torch.roll(height, -1, dims=2)) * 0.5
     if isinstance(scale, torch.Tensor) and scale.ndim > 0:
         scale = scale.reshape(-1, 1, 1, 1)
     ny = -scale * dy if convention == "gl" else scale * dy
-    if convention not in ("gl", "dx"):
-        raise ValueError(f"normal convention must be 'gl' or 'dx', got {convention!r}")
     n = torch.cat([scale * dx, ny, torch.ones_like(height)], dim=1)
     return F.normalize(n, dim=1)
 
@@ -118,7 +118,10 @@ class Material:
         return replace(self, **kw)
 
     def to(self, *a, **k) -> "Material":
-        return self.map_tensors(lambda t: t.to(*a, **k))
+        m = self.map_tensors(lambda t: t.to(*a, **k))
+        if isinstance(self.height_scale, torch.Tensor):  # keep a tensor intensity next to its maps
+            m = replace(m, height_scale=self.height_scale.to(device=m.albedo.device))
+        return m
 
     def detach(self) -> "Material":
         return self.map_tensors(lambda t: t.detach())
@@ -135,8 +138,15 @@ class Material:
     def __getitem__(self, i) -> "Material":
         """Index/slice the batch dimension, keeping (B, C, H, W) shapes."""
         if isinstance(i, int):
-            i = slice(i, i + 1 if i != -1 else None)
-        return self.map_tensors(lambda t: t[i])
+            if not -self.batch <= i < self.batch:
+                raise IndexError(f"material index {i} out of range for a batch of {self.batch}")
+            i = i % self.batch
+            i = slice(i, i + 1)
+        m = self.map_tensors(lambda t: t[i])
+        s = self.height_scale
+        if isinstance(s, torch.Tensor) and s.ndim > 0 and s.numel() == self.batch and self.batch > 1:
+            m = replace(m, height_scale=s.reshape(-1)[i])  # per-material intensity follows its maps
+        return m
 
     def stack_channels(self) -> torch.Tensor:
         """(B, C, H, W) with channels [albedo(3), height, roughness(, metallic)] in [0, 1]."""
