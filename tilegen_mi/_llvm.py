@@ -73,7 +73,7 @@ class LLVMChoice:
         path: absolute path exported as ``DRJIT_LIBLLVM_PATH``.
         version: LLVM major version (from the probe, else from the file name; ``None`` if unknown).
         source: ``'env'``, ``'karellen-llvm-core'``, ``'prefix'``, ``'ld_library_path'`` or ``'system'``.
-        preload: runtime libraries loaded (RTLD_GLOBAL) before it.
+        preload: runtime libraries loaded (RTLD_LOCAL) before it.
         rejected: ``"path: reason"`` for every candidate that was looked at and refused.
         probed: whether the library was loaded in a child process and answered ``LLVMGetVersion``.
     """

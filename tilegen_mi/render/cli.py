@@ -1,0 +1,99 @@
+"""``tilegen render``: render a material folder in a Mitsuba scene (or with the built-in flash renderer).
+
+Examples::
+
+    tilegen render out/mat0 --out mat0.png                       # flash photo, 256^2 ... material size
+    tilegen render out/mat0 --tile 2 --spp 64 --out tiled.png    # 2x2 tiled preview (scenes/preview.xml)
+    tilegen render out/mat0 --light envmap --out sky.exr         # linear EXR under a procedural sky
+    tilegen render out/mat0 --scene my_scene.xml --set bsdf=principled --out mine.png
+
+PNG/JPEG output is tone-mapped (clamp + gamma 2.2); EXR output is linear radiance.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+
+def add_arguments(p) -> None:
+    p.add_argument("material", help="material folder (albedo/height/roughness[/metallic] maps + material.json)")
+    p.add_argument("--out", required=True, help="output image: .exr (linear) or .png/.jpg (tone-mapped)")
+    p.add_argument("--scene", default=None,
+                   help="scene XML file, or 'flash' / 'preview' (default: flash, or preview when --tile > 1)")
+    p.add_argument("--tile", type=int, default=1, help="repeat the material N x N times (default 1)")
+    p.add_argument("--res", type=int, default=None, help="image size (default: material size x tile)")
+    p.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
+    p.add_argument("--light", default=None, help="light file from scenes/lights: point | moved | area | envmap")
+    p.add_argument("--bsdf", default=None, help="material model: lambert_ggx | principled | roughconductor")
+    p.add_argument("--integrator", default="direct", help="direct (default) | prb | path")
+    p.add_argument("--light-scale", type=float, default=1.0, help="multiplier on the light (default 1)")
+    p.add_argument("--height-scale", type=float, default=None, help="override the material's normal intensity")
+    p.add_argument("--seed", type=int, default=0, help="sampler seed")
+    p.add_argument("--renderer", choices=("mitsuba", "builtin"), default="mitsuba",
+                   help="mitsuba (default) or the built-in torch flash renderer (ignores scene options)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="any other <default> parameter of the scene (repeatable)")
+
+
+def _parse_sets(items) -> dict:
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise ValueError(f"--set expects NAME=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def run(args) -> int:
+    import torch
+
+    from ..maps.io import load_material, save_image
+    from .mitsuba import resolve_scene, scene_defaults
+
+    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
+    out = Path(args.out)
+    if out.suffix.lower() not in (".exr", ".png", ".jpg", ".jpeg"):
+        raise ValueError(f"--out {out}: use a .exr, .png or .jpg file name")
+    if args.tile < 1:
+        raise ValueError(f"--tile must be >= 1, got {args.tile}")
+    material = load_material(args.material)
+    if args.height_scale is not None:
+        material = material.replace(height_scale=float(args.height_scale))
+    h, w = material.size
+    res = args.res or max(h, w) * args.tile
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        if args.renderer == "builtin":
+            from .builtin import render_flash
+
+            m = material.tile(args.tile) if args.tile > 1 else material
+            if res != m.size[0]:
+                m = m.map_tensors(lambda t: torch.nn.functional.interpolate(t, size=(res, res), mode="bilinear",
+                                                                            align_corners=False))
+            img = render_flash(m, args.light_scale)
+        else:
+            from .mitsuba import MitsubaRenderer
+
+            scene = args.scene or ("preview" if args.tile > 1 else "flash")
+            declared = scene_defaults(resolve_scene(scene))
+            params = _parse_sets(args.set)
+            for name, value in (("light", args.light), ("bsdf", args.bsdf)):
+                if value is not None:
+                    if name not in declared:
+                        raise ValueError(f"scene {scene} declares no '{name}' parameter; edit the XML instead")
+                    params[name] = value
+            if "tile" in declared:
+                params.setdefault("tile", str(args.tile))
+                if "wrap" in declared and args.tile > 1:
+                    params.setdefault("wrap", "repeat")
+            elif args.tile > 1:
+                raise ValueError(f"scene {scene} declares no 'tile' parameter; use --scene preview")
+            r = MitsubaRenderer(scene, res=res, spp=args.spp, integrator=args.integrator, seed=args.seed, **params)
+            img = r(material, seed=args.seed, light_scale=args.light_scale)
+    dt = time.perf_counter() - t0
+    save_image(out, img[0], linear=True)
+    print(f"wrote {out} ({res}x{res}, {args.renderer}, {dt:.2f} s, mean linear radiance {float(img.mean()):.4f})",
+          file=sys.stderr)
+    return 0
