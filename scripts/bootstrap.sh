@@ -13,8 +13,13 @@ STAMP="$VENV/.tilegen-installed"
 WANT="$(cat "$ROOT/pyproject.toml" | sha1sum | cut -d' ' -f1)"
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
   echo "[tilegen] installing dependencies (first run only)" >&2
-  "$VENV/bin/python" -m pip install -q --disable-pip-version-check "torch==2.13.0"
-  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[dev]"
+  LOG="$VENV/install.log"
+  if ! { "$VENV/bin/python" -m pip install -q --disable-pip-version-check "torch==2.13.0" &&
+         "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[dev]"; } >"$LOG" 2>&1; then
+    grep -v '^WARNING: Location' "$LOG" | tail -30 >&2
+    echo "[tilegen] installation failed; full log: $LOG" >&2
+    exit 1
+  fi
   echo "$WANT" > "$STAMP"
 fi
 export PATH="$VENV/bin:$PATH"
