@@ -1,0 +1,176 @@
+#!/usr/bin/env python
+"""Capture every real flash photo of ``../shared/data/photos`` (read in place, never copied).
+
+For each manifest entry: tile photos use their first listed pattern (photos without one are skipped, as in
+the reference code); leather photos take a crease pattern from the manifest's leather pool (entry i gets
+pattern i * 7 mod pool size, deterministic); stone and metal are unconditional. Each capture writes a full
+capture folder under ``--out`` (report.html etc.; these contain the photo, so keep them out of the
+repository) and is checked for:
+
+* finishing (no error, finite maps);
+* exact tileability: the seam score of ``../shared/tools/seam.py`` (independent of this package; about 1.2
+  or less for an exact tile) on the captured albedo, height and roughness PNGs, and the package's own
+  :func:`~tilegen_mi.capture.optimize.seam_ratio`;
+* the style distance of the final render to the photo.
+
+``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
+render, maps; no photo pixels) for the first ``--sheet-count`` captures of each class.
+
+Usage::
+
+    python scripts/capture_real.py --json                         # all photos, 128 px, 150 steps
+    python scripts/capture_real.py --classes tile --max-per-class 2 --steps 500 --size 256
+    python scripts/capture_real.py --sheets docs --sheet-count 1 --generator-dir runs
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tilegen_mi.util import progress  # noqa: E402
+
+PHOTOS = ROOT.parent / "shared" / "data" / "photos"
+SEAM_TOOL = ROOT.parent / "shared" / "tools" / "seam.py"
+
+
+def seam_scores(files: list[Path]) -> dict:
+    """Scores of the independent seam tool (empty when the tool is absent)."""
+    if not SEAM_TOOL.is_file():
+        return {}
+    out = subprocess.run([sys.executable, str(SEAM_TOOL), *map(str, files)], capture_output=True, text=True,
+                         check=True)
+    return {Path(k).name: v for k, v in json.loads(out.stdout).items()}
+
+
+def pick_pattern(entry: dict, manifest: dict, index: int) -> str | None:
+    if entry.get("patterns"):
+        return entry["patterns"][0]
+    if entry["class"] == "leather" and manifest.get("leather_patterns"):
+        pool = manifest["leather_patterns"]
+        return pool[(index * 7) % len(pool)]
+    return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--photos", type=Path, default=PHOTOS)
+    ap.add_argument("--classes", default="tile,leather,stone,metal")
+    ap.add_argument("--max-per-class", type=int, default=None)
+    ap.add_argument("--size", type=int, default=128, help="capture resolution (default 128)")
+    ap.add_argument("--steps", type=int, default=150, help="steps per capture (default 150)")
+    ap.add_argument("--renderer", default="mitsuba", choices=("mitsuba", "builtin"))
+    ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or "
+                                                          "<class>/G_ema.safetensors (default: shipped weights)")
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "capture_real")
+    ap.add_argument("--sheets", type=Path, default=None, help="write small report sheets here (e.g. docs)")
+    ap.add_argument("--sheet-count", type=int, default=1, help="sheets per class")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    man_path = args.photos / "manifest.json"
+    if not man_path.is_file():
+        print(f"photos not found at {args.photos}; nothing to capture", file=sys.stderr)
+        return 0
+    from bench_capture import generator_for
+
+    from tilegen_mi.capture.optimize import CaptureOptions, capture, load_inputs, seam_ratio
+    from tilegen_mi.capture.report import contact_sheet, write_outputs
+    from tilegen_mi.maps.color import tonemap
+    from tilegen_mi.maps.photo import resize
+    from tilegen_mi.render import render_tiled
+
+    manifest = json.loads(man_path.read_text())
+    classes = [c.strip() for c in args.classes.split(",") if c.strip()]
+    todo, skipped, per_class = [], [], {}
+    for i, e in enumerate(manifest["photos"]):
+        if e["class"] not in classes:
+            continue
+        if args.max_per_class is not None and per_class.get(e["class"], 0) >= args.max_per_class:
+            continue
+        pat = pick_pattern(e, manifest, i) if e["class"] in ("tile", "leather") else None
+        if e["class"] in ("tile", "leather") and pat is None:
+            skipped.append({"photo": e["photo"], "reason": "no pattern for a conditional class"})
+            continue
+        per_class[e["class"]] = per_class.get(e["class"], 0) + 1
+        todo.append((e, pat))
+    gens, rows, sheets = {}, [], {}
+    for e, pat in progress(todo, desc="real captures", disable=False):
+        cls = e["class"]
+        if cls not in gens:
+            gens[cls] = generator_for(cls, args.generator_dir)
+        name = Path(e["photo"]).stem
+        photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
+                                           None if pat is None else args.photos / pat, size=args.size,
+                                           notice=lambda m: print(m, file=sys.stderr))
+        opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False)
+        t0 = time.perf_counter()
+        row = {"class": cls, "photo": e["photo"], "pattern": pat}
+        try:
+            res = capture(photo, cls, pattern=pattern, generator=gens[cls][0], options=opts)
+        except Exception as exc:  # reported, the run goes on
+            row.update(finished=False, error=f"{type(exc).__name__}: {exc}")
+            rows.append(row)
+            continue
+        out = args.out / f"{cls}_{name}"
+        write_outputs(res, out, inputs=info)
+        m = res.material
+        maps = {"albedo": m.albedo, "height": m.height, "roughness": m.roughness}
+        if m.metallic is not None:
+            maps["metallic"] = m.metallic
+        ext = seam_scores([out / "material" / f"{k}.png" for k in maps])
+        row.update(finished=bool(torch.isfinite(m.albedo).all()), seconds=round(time.perf_counter() - t0, 1),
+                   style_distance=res.final["style_distance"], final=res.final, height_scale=res.height_scale,
+                   light_scale=res.light_scale, seam_tool=ext,
+                   seam_ratio={k: round(seam_ratio(v), 3) for k, v in maps.items()},
+                   tileable=all(v <= 1.2 for v in ext.values()) if ext else None, folder=str(out),
+                   events=res.events)
+        rows.append(row)
+        if args.sheets and sheets.get(cls, 0) < args.sheet_count:
+            sheets[cls] = sheets.get(cls, 0) + 1
+            with torch.no_grad():
+                tiled = tonemap(render_tiled(m, n=2, res=2 * args.size, spp=16, light_scale=res.light_scale))
+            imgs = [tonemap(res.render), tiled, m.albedo ** (1 / 2.2), m.height, m.roughness, m.normal() * 0.5 + 0.5]
+            labels = ["re-render", "2x2 tiled", "albedo", "height", "roughness", "normal"]
+            if m.metallic is not None:
+                imgs.insert(5, m.metallic)
+                labels.insert(5, "metallic")
+            path = args.sheets / f"capture_{cls}_{name}.png"
+            contact_sheet([resize(i, 128) for i in imgs], labels, path, cell=128,
+                          title=f"{cls} / {name}: style distance {res.final['style_distance']:.4g}, "
+                                f"{args.steps} steps at {args.size} px (photo not shown)")
+            row["sheet"] = str(path)
+    summary = {}
+    for cls in classes:
+        rs = [r for r in rows if r["class"] == cls]
+        done = [r for r in rs if r.get("finished")]
+        summary[cls] = {"captures": len(rs), "finished": len(done),
+                        "tileable": sum(1 for r in done if r.get("tileable")),
+                        "style_distance_mean": (sum(r["style_distance"] for r in done) / len(done)) if done else None,
+                        "max_seam_tool": max((max(r["seam_tool"].values()) for r in done if r.get("seam_tool")),
+                                             default=None)}
+    result = {"settings": {"size": args.size, "steps": args.steps, "renderer": args.renderer,
+                           "generators": {c: g[1].get("path") for c, g in gens.items()}},
+              "summary": summary, "skipped": skipped, "rows": rows}
+    if args.json:
+        print(json.dumps(result, indent=1))
+    else:
+        for cls, s in summary.items():
+            print(f"{cls:8s} {s}")
+        for s in skipped:
+            print(f"skipped {s['photo']}: {s['reason']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

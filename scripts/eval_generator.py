@@ -1,0 +1,411 @@
+#!/usr/bin/env python
+"""Evaluate trained tileable generators (shipped models by default).
+
+Metrics (per class; all maps in [0, 1], generator at its training resolution unless stated):
+
+* ``pattern_iou`` (tile): IoU between the thresholded generated height (Otsu threshold per map, no pattern
+  knowledge) and the brick-face mask (pattern > 0.5), on held-out procedural patterns (data seeds disjoint
+  from training: ``item_seed(10**6 + i)``); ``iou_face`` is brick faces, ``iou_mean`` the mean over faces
+  and grout. The same on the real tile patterns in ``../shared/data/photos/patterns/tile`` (skipped when
+  absent), resized so bricks have training-like pixel sizes.
+* ``crease_corr`` (leather): Pearson correlation of generated height with the crease pattern, next to the
+  same correlation measured on the procedural training data (the reference value).
+* ``l_shift``: mean |roll(G(p, z, n), r) - G(roll(p, r), z, shift(n, r))| over random integer shifts r
+  (not restricted to multiples of the stride), noise shifted consistently (bilinear at low resolution).
+  ``l_shift_stride`` is the same at multiples of the total stride (architecturally ~0).
+* ``diversity``: mean pairwise L1 between maps generated from different z with the pattern fixed
+  (unconditional: different z and noise), also per map; ``diversity_data`` is the procedural data's mean
+  pairwise L1 across different materials (patterns differ there, so it is an upper reference).
+* ``kid_*``: kernel inception distance (unbiased MMD² with the cubic polynomial kernel) between generated
+  and procedural samples, on two documented feature sets:
+    - ``filterbank``: ``tilegen_mi.capture.features.get_extractor('filterbank')`` applied to the flash
+      render and to each map shown as a display image; every feature map is pooled to its spatial mean and
+      standard deviation;
+    - ``mapstats``: per-channel mean, std, 5/50/95 % quantiles, mean gradient magnitude and a 6-bin radial
+      power spectrum of every map.
+  Features are standardised with the reference set's mean and std (std floored at 5 % of the median
+  std so that near-constant features cannot dominate). ``kid_*_floor`` is procedural vs
+  procedural (two disjoint seed sets): the value a perfect generator would reach at this sample size.
+* ``big`` (tile): a 1024² material from a 16x16-tiled held-out pattern, with a seam check: the mean
+  |difference| across the wrap-around seam and across every 64-px internal boundary divided by the mean
+  interior neighbour difference (1.0 = no seam), and the exact-periodicity error of a 2x2-tiled output.
+
+Usage::
+
+    python scripts/eval_generator.py --json                 # all shipped models
+    python scripts/eval_generator.py --class tile --json
+    python scripts/eval_generator.py --class stone --model runs/stone --sheet docs/samples_stone.png
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tilegen_mi.data import ProceduralDataset, item_seed, sample_material  # noqa: E402
+from tilegen_mi.maps.color import tonemap  # noqa: E402
+from tilegen_mi.nets import load_generator  # noqa: E402
+
+HELD_OUT = 10 ** 6
+SHARED_PATTERNS = ROOT.parent / "shared" / "data" / "photos" / "patterns"
+
+
+# ------------------------------------------------------------------------------------------------
+# helpers
+# ------------------------------------------------------------------------------------------------
+def gen_maps(G, z_seed: int, pattern=None, size=None, noise_seed=None):
+    g = torch.Generator().manual_seed(z_seed)
+    z = torch.randn(1 if pattern is None else pattern.shape[0], G.z_dim, generator=g)
+    b = z.shape[0]
+    size = size or (tuple(pattern.shape[-2:]) if pattern is not None else G.cfg.res)
+    gn = torch.Generator().manual_seed(noise_seed if noise_seed is not None else z_seed + 7)
+    noise = [torch.randn(b, *s, generator=gn) for s in G.noise_shapes(size)]
+    with torch.no_grad():
+        return G(z, pattern, noise=noise, size=size), z, noise
+
+
+def heldout_items(cls: str, res: int, n: int, base: int = HELD_OUT):
+    """n held-out procedural items (maps (n, C, R, R), pattern (n, 1, R, R) or None); no augmentation."""
+    maps, pats = [], []
+    for i in range(n):
+        m, p = sample_material(cls, item_seed(base, i), res=res)
+        maps.append(m.stack_channels())
+        if p is not None:
+            pats.append(p.float())
+    return torch.cat(maps), (torch.cat(pats) if pats else None)
+
+
+def otsu(x: torch.Tensor, bins: int = 64) -> float:
+    """Otsu threshold of a tensor's values."""
+    v = x.flatten()
+    lo, hi = float(v.min()), float(v.max())
+    if hi - lo < 1e-8:
+        return lo
+    hist = torch.histc(v, bins=bins, min=lo, max=hi)
+    p = hist / hist.sum()
+    centers = torch.linspace(lo, hi, bins + 1)[:-1] + (hi - lo) / bins / 2
+    w0 = torch.cumsum(p, 0)
+    mu = torch.cumsum(p * centers, 0)
+    mt = mu[-1]
+    w1 = 1 - w0
+    between = (mt * w0 - mu) ** 2 / (w0 * w1).clamp_min(1e-12)
+    return float(centers[int(torch.argmax(between))] + (hi - lo) / bins / 2)
+
+
+def iou_scores(height: torch.Tensor, pattern: torch.Tensor) -> dict:
+    """Per-item IoU of Otsu-thresholded height vs pattern>0.5 (faces) and of the complements (grout)."""
+    faces, grout = [], []
+    for h, p in zip(height, pattern):
+        pred = h > otsu(h)
+        gt = p > 0.5
+        inter = (pred & gt).sum().item()
+        union = (pred | gt).sum().item()
+        faces.append(inter / max(union, 1))
+        inter = (~pred & ~gt).sum().item()
+        union = (~pred | ~gt).sum().item()
+        grout.append(inter / max(union, 1))
+    f, g = sum(faces) / len(faces), sum(grout) / len(grout)
+    return {"iou_face": round(f, 4), "iou_grout": round(g, 4), "iou_mean": round((f + g) / 2, 4)}
+
+
+def pearson(a: torch.Tensor, b: torch.Tensor) -> float:
+    a = a.flatten() - a.mean()
+    b = b.flatten() - b.mean()
+    return float((a * b).sum() / (a.norm() * b.norm()).clamp_min(1e-12))
+
+
+def mean_pairwise_l1(x: torch.Tensor) -> float:
+    vals = [float((x[i] - x[j]).abs().mean()) for i, j in itertools.combinations(range(x.shape[0]), 2)]
+    return sum(vals) / max(len(vals), 1)
+
+
+def kid(fx: torch.Tensor, fy: torch.Tensor) -> float:
+    """Unbiased MMD² with k(a, b) = (a·b / d + 1)³ (the KID kernel)."""
+    d = fx.shape[1]
+    k = lambda a, b: (a @ b.T / d + 1) ** 3
+    m, n = fx.shape[0], fy.shape[0]
+    kxx, kyy, kxy = k(fx, fx), k(fy, fy), k(fx, fy)
+    sxx = (kxx.sum() - kxx.diagonal().sum()) / (m * (m - 1))
+    syy = (kyy.sum() - kyy.diagonal().sum()) / (n * (n - 1))
+    return float(sxx + syy - 2 * kxy.mean())
+
+
+_EXTRACTOR = {}
+
+
+def filterbank_features(maps: torch.Tensor, height_scale: float) -> torch.Tensor:
+    """(N, D) pooled filterbank features of the flash render and of each map shown as a display image."""
+    from tilegen_mi.capture.features import get_extractor
+    from tilegen_mi.maps.material import Material
+    from tilegen_mi.render import render_flash
+
+    if "fb" not in _EXTRACTOR:
+        _EXTRACTOR["fb"] = get_extractor("filterbank")
+    ex = _EXTRACTOR["fb"]
+    out = []
+    for chunk in maps.split(32):
+        mat = Material.from_channels(chunk, height_scale=height_scale)
+        imgs = [tonemap(render_flash(mat)), tonemap(mat.albedo)]
+        imgs += [chunk[:, c:c + 1].repeat(1, 3, 1, 1) for c in range(3, chunk.shape[1])]
+        vec = []
+        with torch.no_grad():
+            for im in imgs:
+                for f in ex(im):
+                    vec += [f.mean(dim=(2, 3)), f.std(dim=(2, 3))]
+        out.append(torch.cat(vec, 1))
+    return torch.cat(out)
+
+
+def mapstats_features(maps: torch.Tensor) -> torch.Tensor:
+    """(N, D) simple statistics of every map channel (moments, quantiles, gradients, radial spectrum)."""
+    n, c, h, w = maps.shape
+    flat = maps.reshape(n, c, -1)
+    q = torch.quantile(flat, torch.tensor([0.05, 0.5, 0.95]), dim=2).permute(1, 2, 0).reshape(n, -1)
+    gx = (maps - torch.roll(maps, 1, 3)).abs().mean(dim=(2, 3))
+    gy = (maps - torch.roll(maps, 1, 2)).abs().mean(dim=(2, 3))
+    spec = torch.fft.fft2(maps - maps.mean(dim=(2, 3), keepdim=True)).abs() ** 2
+    fy = torch.fft.fftfreq(h).abs().view(-1, 1)
+    fx = torch.fft.fftfreq(w).abs().view(1, -1)
+    rad = torch.sqrt(fy ** 2 + fx ** 2)
+    edges = torch.tensor([0.0, 1 / 32, 1 / 16, 1 / 8, 1 / 4, 0.5, 1.0])
+    bins = [spec[..., (rad >= lo) & (rad < hi)].mean(-1) for lo, hi in zip(edges[:-1], edges[1:])]
+    spec_f = torch.log(torch.stack(bins, -1) + 1e-8).reshape(n, -1)
+    return torch.cat([flat.mean(2), flat.std(2), q, gx, gy, spec_f], 1)
+
+
+def standardise(ref: torch.Tensor, *xs: torch.Tensor):
+    mu, sd = ref.mean(0), ref.std(0)
+    sd = sd.clamp_min(0.05 * float(sd.median()) + 1e-8)  # near-constant features must not dominate
+    return [(x - mu) / sd for x in (ref,) + xs]
+
+
+def seam_ratios(x: torch.Tensor, period: int) -> dict:
+    """Neighbour-difference ratios: wrap seam and internal period boundaries vs interior (1 = seamless)."""
+    dx = (x - torch.roll(x, 1, 3)).abs().mean(dim=(0, 1, 2))  # dx[j] = |x[j] - x[j-1]|, j=0 is the seam
+    dy = (x - torch.roll(x, 1, 2)).abs().mean(dim=(0, 1, 3))
+    w, h = dx.shape[0], dy.shape[0]
+    inner_x = torch.tensor([j for j in range(1, w) if j % period])
+    inner_y = torch.tensor([i for i in range(1, h) if i % period])
+    interior = float(torch.cat([dx[inner_x], dy[inner_y]]).mean())
+    seam = float(torch.stack([dx[0], dy[0]]).mean())
+    bounds = float(torch.cat([dx[period::period], dy[period::period]]).mean())
+    return {"wrap_seam_ratio": round(seam / interior, 4), "block_boundary_ratio": round(bounds / interior, 4),
+            "interior_mean_abs_diff": round(interior, 5)}
+
+
+# ------------------------------------------------------------------------------------------------
+# evaluation of one model
+# ------------------------------------------------------------------------------------------------
+def real_tile_patterns(res: int):
+    """Real tile patterns from ../shared (or []), resized so the median brick height ~ training-like."""
+    from tilegen_mi.maps.photo import load_pattern
+
+    folder = SHARED_PATTERNS / "tile"
+    if not folder.is_dir():
+        return []
+    out = []
+    for f in sorted(folder.glob("*.png")):
+        p = load_pattern(f, size=2 * res)  # 512 px patterns at 2x the training res: bricks ~5-15 px tall
+        out.append((f.name, (p > 0.5).float()))
+    return out
+
+
+def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0) -> dict:
+    t0 = time.time()
+    G, meta = load_generator(model or name)
+    cfg = G.cfg
+    cls = cfg.material_class or name
+    res = cfg.res
+    hs = float(cfg.height_scale)
+    ch = {"albedo": slice(0, 3), "height": 3, "roughness": 4}
+    result = {"class": cls, "model": meta.get("path"), "kimg": meta.get("kimg"), "res": res,
+              "conditional": cfg.conditional}
+
+    # held-out reference data
+    ref_maps, ref_pats = heldout_items(cls, res, n_kid, HELD_OUT)
+    floor_maps, _ = heldout_items(cls, res, n_kid, HELD_OUT + 1)
+
+    # generated set for KID (one z per held-out pattern, or n_kid unconditional samples)
+    gen = []
+    for i in range(0, n_kid, 32):
+        pat = ref_pats[i:i + 32] if cfg.conditional else None
+        b = pat.shape[0] if pat is not None else min(32, n_kid - i)
+        if pat is None:
+            xs = [gen_maps(G, seed * 100000 + i + j)[0] for j in range(b)]
+            gen.append(torch.cat(xs))
+        else:
+            gen.append(gen_maps(G, seed * 100000 + i, pat)[0])
+    gen = torch.cat(gen)
+    for fname, fn in (("filterbank", lambda m: filterbank_features(m, hs)), ("mapstats", mapstats_features)):
+        fr, fg, ff = standardise(fn(ref_maps), fn(gen), fn(floor_maps))
+        result[f"kid_{fname}"] = round(kid(fg, fr), 5)
+        result[f"kid_{fname}_floor"] = round(kid(ff, fr), 5)
+
+    if cfg.conditional:
+        pats = ref_pats[:n_pat]
+        # pattern adherence
+        if cls == "tile":
+            result["pattern_iou"] = iou_scores(gen[:n_pat, 3], pats[:, 0])
+            result["pattern_iou_data"] = iou_scores(ref_maps[:n_pat, 3], pats[:, 0])
+            real = real_tile_patterns(res)
+            if real:
+                ious = []
+                for k, (fname, p) in enumerate(real):
+                    x = gen_maps(G, 500 + k, p)[0]
+                    ious.append(iou_scores(x[:, 3], p[:, 0]))
+                result["pattern_iou_real"] = {key: round(sum(d[key] for d in ious) / len(ious), 4)
+                                              for key in ious[0]}
+                result["pattern_iou_real"]["count"] = len(ious)
+                result["pattern_iou_real"]["size"] = int(real[0][1].shape[-1])
+            else:
+                result["pattern_iou_real"] = "skipped (../shared patterns absent)"
+        else:
+            result["crease_corr"] = round(sum(pearson(gen[i, 3], pats[i, 0]) for i in range(n_pat)) / n_pat, 4)
+            result["crease_corr_data"] = round(
+                sum(pearson(ref_maps[i, 3], pats[i, 0]) for i in range(n_pat)) / n_pat, 4)
+        # L_shift at arbitrary integer shifts and at multiples of the stride
+        g = torch.Generator().manual_seed(seed + 99)
+        errs, errs_s = [], []
+        s = cfg.total_stride
+        for i in range(n_pat):
+            p = pats[i:i + 1]
+            x, z, noise = gen_maps(G, 1000 + i, p)
+            dy, dx = (int(v) for v in torch.randint(1, res, (2,), generator=g))
+            with torch.no_grad():
+                y = G(z, torch.roll(p, (dy, dx), (2, 3)), noise=G.shift_noise(noise, dy, dx, res))
+            errs.append(float((torch.roll(x, (dy, dx), (2, 3)) - y).abs().mean()))
+            ky, kx = s * int(torch.randint(1, res // s, (1,), generator=g)), s * int(
+                torch.randint(0, res // s, (1,), generator=g))
+            with torch.no_grad():
+                y = G(z, torch.roll(p, (ky, kx), (2, 3)), noise=G.shift_noise(noise, ky, kx, res))
+            errs_s.append(float((torch.roll(x, (ky, kx), (2, 3)) - y).abs().max()))
+        result["l_shift"] = round(sum(errs) / len(errs), 5)
+        result["l_shift_stride_maxabs"] = float(f"{max(errs_s):.3g}")
+        # diversity across z with the pattern fixed
+        groups = []
+        for i in range(min(n_pat, 8)):
+            p = pats[i:i + 1].expand(n_z, -1, -1, -1)
+            groups.append(gen_maps(G, 2000 + i, p)[0])
+    else:
+        groups = [gen[j:j + n_z] for j in range(0, min(len(gen), 8 * n_z), n_z)]
+    sel = lambda x, v: x[:, v] if isinstance(v, slice) else x[:, v:v + 1]
+    result["diversity"] = round(sum(mean_pairwise_l1(x) for x in groups) / len(groups), 5)
+    result["diversity_per_map"] = {k: round(sum(mean_pairwise_l1(sel(x, v)) for x in groups) / len(groups), 5)
+                                   for k, v in ch.items()}
+    result["diversity_data"] = round(mean_pairwise_l1(ref_maps[:n_z * 2]), 5)
+
+    if big and cls == "tile":
+        p64 = ref_pats[:1]
+        k = 1024 // res
+        p = p64.repeat(1, 1, k, k)
+        t1 = time.time()
+        x, z, noise = gen_maps(G, 4242, p)
+        tb = time.time() - t1
+        sr = seam_ratios(x, res)
+        with torch.no_grad():
+            x2 = G(z, p.repeat(1, 1, 2, 2), noise=[n.repeat(1, 1, 2, 2) for n in noise])
+        sr["periodicity_maxabs_2x2"] = float(f"{float((x2 - x.repeat(1, 1, 2, 2)).abs().max()):.3g}")
+        sr["size"] = list(x.shape[-2:])
+        sr["seconds"] = round(tb, 2)
+        sr["iou"] = iou_scores(x[:, 3], p[:, 0])
+        result["big"] = sr
+        result["_big_maps"] = x
+    result["eval_seconds"] = round(time.time() - t0, 1)
+    return result
+
+
+def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: int = 3, scale: int = 2):
+    """docs sample sheet: rows = [pattern,] albedo, height, roughness[, metallic], flash, 2x2 tiled flash."""
+    import numpy as np
+    from PIL import Image
+
+    from tilegen_mi.render import render_flash
+    from tilegen_mi.train import material_columns
+    from tilegen_mi.util import atomic_path
+
+    G, meta = load_generator(model or name)
+    cls = G.cfg.material_class or name
+    res = G.cfg.res
+    _, pats = heldout_items(cls, res, n_rows, HELD_OUT + 7)
+    rows = []
+    for r in range(n_rows):
+        for j in range(n_z if pats is not None else 1):
+            if pats is not None:
+                x = gen_maps(G, 300 + 10 * r + j, pats[r:r + 1])[0]
+                pat = pats[r:r + 1]
+            else:
+                x = gen_maps(G, 300 + 10 * r + j)[0]
+                pat = None
+            mat = G.to_material(x)
+            cols = material_columns(mat, pat, render=True)
+            tiled = tonemap(render_flash(mat.tile(2)))
+            cols.append(F.interpolate(tiled, size=(res, res), mode="area"))
+            rows.append(torch.cat([F.pad(c[0], (2, 2, 2, 2), value=1.0) for c in cols], 2))
+    if pats is None:  # unconditional: more samples instead of z groups
+        pass
+    img = torch.cat(rows, 1).clamp(0, 1)
+    img = F.interpolate(img[None], scale_factor=scale, mode="nearest")[0]
+    arr = (img.permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+    with atomic_path(path) as tmp:
+        Image.fromarray(arr).save(tmp, format="PNG", optimize=True)
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--class", dest="classes", action="append",
+                    help="class to evaluate (repeatable; default: every shipped model)")
+    ap.add_argument("--model", help="generator file or run folder (with a single --class)")
+    ap.add_argument("--n-kid", type=int, default=256, help="samples per set for KID (default 256)")
+    ap.add_argument("--n-pat", type=int, default=32, help="held-out patterns for IoU/L_shift (default 32)")
+    ap.add_argument("--n-z", type=int, default=6, help="latents per pattern for diversity (default 6)")
+    ap.add_argument("--no-big", action="store_true", help="skip the 1024² tile check")
+    ap.add_argument("--sheet", help="also write a sample sheet PNG here (single class)")
+    ap.add_argument("--sheets", action="store_true", help="write docs/samples_<class>.png for each class")
+    ap.add_argument("--save-big", help="write the 1024² tile material folder here")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from tilegen_mi.util import weights_dir
+
+    classes = args.classes or [c for c in ("tile", "leather", "stone", "metal")
+                               if (weights_dir() / f"{c}.safetensors").is_file()]
+    if not classes:
+        print("no shipped models in tilegen_mi/weights/ and no --class given", file=sys.stderr)
+        return 2
+    if args.model and len(classes) != 1:
+        ap.error("--model needs exactly one --class")
+    results = {}
+    for c in classes:
+        r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big)
+        big = r.pop("_big_maps", None)
+        if big is not None and args.save_big:
+            from tilegen_mi.maps.io import save_material
+
+            G, _ = load_generator(args.model or c)
+            save_material(G.to_material(big), args.save_big)
+        results[c] = r
+        if args.sheet or args.sheets:
+            path = Path(args.sheet) if args.sheet else ROOT / "docs" / f"samples_{c}.png"
+            write_sheet(path, c, args.model)
+            r["sheet"] = str(path)
+        if not args.json:
+            print(json.dumps(r, indent=1))
+    if args.json:
+        print(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

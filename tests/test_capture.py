@@ -1,0 +1,268 @@
+"""Capture: end-to-end runs on tiny models, bad inputs, NaN handling, atomic outputs."""
+import json
+import warnings
+
+import pytest
+import torch
+
+from tilegen_mi.capture import optimize as opt
+from tilegen_mi.capture.target import flash_falloff, highlight_leakage, photo_like_target
+from tilegen_mi.maps.io import save_image
+from tilegen_mi.nets import GeneratorConfig, TileGenerator, save_generator
+
+SIZE = 32
+
+
+def _tiny(cls):
+    torch.manual_seed(0)
+    cond = cls in ("tile", "leather")
+    cfg = GeneratorConfig(res=32, start_res=8, enc_bottom=4, z_dim=16, w_dim=16, map_layers=2, channel_base=256,
+                          channel_max=16, spatial_latent=0 if cond else 4, conditional=cond,
+                          out_channels=6 if cls == "metal" else 5, material_class=cls, height_scale=0.6)
+    return TileGenerator(cfg).eval()
+
+
+@pytest.fixture(scope="module")
+def tile_G():
+    return _tiny("tile")
+
+
+@pytest.fixture(scope="module")
+def stone_G():
+    return _tiny("stone")
+
+
+@pytest.fixture(scope="module")
+def tile_target():
+    return photo_like_target("tile", 3, res=SIZE)
+
+
+@pytest.fixture(scope="module")
+def stone_target():
+    return photo_like_target("stone", 4, res=SIZE)
+
+
+def test_photo_like_target_is_deterministic_and_not_tileable():
+    a = photo_like_target("stone", 11, res=64)
+    b = photo_like_target("stone", 11, res=64)
+    assert torch.equal(a.photo, b.photo)
+    assert a.photo.shape == (1, 3, 64, 64) and 0 <= float(a.photo.min()) and float(a.photo.max()) <= 1
+    assert torch.allclose(a.photo * 255, torch.round(a.photo * 255), atol=1e-4)  # 8-bit
+    # a window of a larger periodic material (period 1.5x the photo): its opposite edges do not meet
+    from tilegen_mi.data import sample_material
+
+    big, _ = sample_material("stone", 11, res=a.meta["period"])
+    assert a.meta["period"] == 96
+    oy, ox = a.meta["offset"]
+    assert torch.equal(a.material.albedo, big.roll(-oy, -ox).albedo[..., :64, :64])
+    t = photo_like_target("tile", 11, res=64)
+    assert t.pattern.shape == (1, 1, 64, 64)
+
+
+def test_highlight_leakage_detects_baked_flash():
+    f = flash_falloff(64)
+    clean = torch.full((1, 3, 64, 64), 0.4) + 0.05 * torch.rand(1, 3, 64, 64, generator=torch.Generator().manual_seed(0))
+    assert abs(highlight_leakage(clean, f)) < 0.2
+    assert highlight_leakage(clean * (0.5 + f), f) > 0.8
+
+
+def test_short_gan_capture_lowers_loss_mitsuba(mi, tile_G, tile_target):
+    res = opt.capture(tile_target.photo, "tile", pattern=tile_target.pattern, generator=tile_G, steps=14, size=SIZE,
+                      renderer="mitsuba", spp=4, progress=False, seed=1)
+    first = res.history[0]["total"]
+    assert res.final["total"] < first
+    assert res.material.size == (SIZE, SIZE) and res.render.shape == (1, 3, SIZE, SIZE)
+    assert [h["shifted"] for h in res.history[:4]] == [False, True, False, True]
+    assert res.latent["ws"].shape == (1, tile_G.num_ws, tile_G.w_dim)
+    assert res.height_scale > 0 and res.light_scale > 0
+    res.material.validate()
+    # the generator is periodic: the wrap-around seam looks like any interior neighbour pair
+    assert opt.seam_ratio(res.material.albedo) < 1.6
+
+
+@pytest.mark.parametrize("method", ["gan", "pixel"])
+def test_short_capture_lowers_loss_builtin(stone_G, stone_target, method):
+    res = opt.capture(stone_target.photo, "stone", generator=stone_G if method == "gan" else None, steps=12,
+                      size=SIZE, renderer="builtin", method=method, progress=False, embed_steps=20)
+    assert res.final["total"] < res.history[0]["total"]
+    assert res.options.init == ("embed" if method == "gan" else None)
+    assert res.material.metallic is None
+
+
+def test_larger_pattern_gives_larger_material(tile_G):
+    t = photo_like_target("tile", 5, res=SIZE, pattern_res=2 * SIZE)
+    res = opt.capture(t.photo, "tile", pattern=t.pattern, generator=tile_G, steps=2, size=SIZE,
+                      renderer="builtin", progress=False)
+    assert res.material.size == (2 * SIZE, 2 * SIZE)
+    assert res.render.shape[-1] == SIZE  # the photo-sized window is what is rendered
+    res2 = opt.capture(photo_like_target("stone", 1, res=SIZE).photo, "stone", generator=_tiny("stone"),
+                       steps=1, size=SIZE, scale=2, renderer="builtin", progress=False, init="mean")
+    assert res2.material.size == (2 * SIZE, 2 * SIZE)
+
+
+def test_capture_argument_errors(tile_G, stone_G, tile_target):
+    p = tile_target.photo
+    with pytest.raises(ValueError, match="conditional"):
+        opt.capture(p, "tile", generator=tile_G, steps=1, size=SIZE, renderer="builtin", progress=False)
+    with pytest.raises(ValueError, match="'stone' model"):
+        opt.capture(p, "tile", pattern=tile_target.pattern, generator=stone_G, steps=1, size=SIZE,
+                    renderer="builtin", progress=False)
+    with pytest.raises(ValueError, match="square"):
+        opt.capture(p[..., :, :20], "stone", generator=stone_G, steps=1, size=SIZE, renderer="builtin")
+    with pytest.raises(ValueError, match="smaller"):
+        opt.capture(p, "tile", pattern=tile_target.pattern[..., :16, :16], generator=tile_G, steps=1, size=SIZE,
+                    renderer="builtin", progress=False)
+    with pytest.raises(ValueError, match="method"):
+        opt.capture(p, "stone", method="magic")
+    with pytest.raises(ValueError, match="Mitsuba"):
+        opt.capture(p, "stone", renderer="builtin", scene="my.xml")
+
+
+class _NaNRenderer:
+    """Built-in renderer that returns NaN on chosen calls (to exercise the roll-back)."""
+
+    def __init__(self, bad_calls):
+        from tilegen_mi.render import get_renderer
+
+        self.inner = get_renderer("builtin")
+        self.bad = set(bad_calls)
+        self.calls = 0
+
+    def __call__(self, material, seed=None, light_scale=1.0):
+        img = self.inner(material, seed=seed, light_scale=light_scale)
+        self.calls += 1
+        return img * float("nan") if (self.calls - 1) in self.bad else img
+
+
+def test_nan_rolls_back_and_halves_lr(stone_G, stone_target):
+    r = _NaNRenderer({2})
+    res = opt.capture(stone_target.photo, "stone", generator=stone_G, steps=5, size=SIZE, renderer=r,
+                      progress=False, embed_steps=2)
+    assert any("rolled back" in e for e in res.events)
+    assert res.history[2]["ok"] is False and res.history[3]["lr"] == pytest.approx(0.01)
+    assert torch.isfinite(res.material.albedo).all()
+
+
+def test_persistent_nan_stops_with_clear_error(stone_G, stone_target):
+    with pytest.raises(opt.CaptureDiverged, match="diverged"):
+        opt.capture(stone_target.photo, "stone", generator=stone_G, steps=10, size=SIZE,
+                    renderer=_NaNRenderer(range(100)), progress=False, embed_steps=2, max_rollbacks=2)
+
+
+# ---------------------------------------------------------------------------------------------
+# files: inputs, CLI, atomic outputs
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, tile_G, stone_G, tile_target):
+    d = tmp_path_factory.mktemp("capfiles")
+    save_image(d / "photo.png", tile_target.photo)
+    save_image(d / "pattern.png", tile_target.pattern)
+    save_image(d / "pattern2x.png", torch.nn.functional.interpolate(tile_target.pattern, scale_factor=2))
+    save_image(d / "pattern_rect.png", tile_target.pattern[..., :, :24])
+    save_image(d / "pattern_odd.png", torch.nn.functional.interpolate(tile_target.pattern, size=(48, 48)))
+    wide = torch.cat([tile_target.photo, tile_target.photo[..., :16]], -1)  # 48 x 32
+    save_image(d / "wide.png", wide)
+    raw = (d / "photo.png").read_bytes()
+    (d / "truncated.png").write_bytes(raw[: len(raw) // 2])
+    save_generator(d / "tile.safetensors", tile_G)
+    save_generator(d / "stone.safetensors", stone_G)
+    return d
+
+
+def test_load_inputs_checks(files):
+    notes = []
+    photo, pattern, info = opt.load_inputs(files / "photo.png", "tile", files / "pattern.png", size=SIZE,
+                                           notice=notes.append)
+    assert photo.shape == (1, 3, SIZE, SIZE) and pattern.shape == (1, 1, SIZE, SIZE) and not notes
+    _, pattern2, info2 = opt.load_inputs(files / "photo.png", "tile", files / "pattern2x.png", size=SIZE)
+    assert pattern2.shape[-1] == 2 * SIZE and info2["material_scale"] == 2
+    with pytest.raises(ValueError, match="--pattern"):
+        opt.load_inputs(files / "photo.png", "tile", None, size=SIZE)
+    with pytest.raises(ValueError, match="pattern_rect.png.*square"):
+        opt.load_inputs(files / "photo.png", "tile", files / "pattern_rect.png", size=SIZE)
+    with pytest.raises(ValueError, match="pattern_odd.png.*integer multiple"):
+        opt.load_inputs(files / "photo.png", "tile", files / "pattern_odd.png", size=SIZE)
+    with pytest.raises(ValueError, match="truncated.png"):
+        opt.load_inputs(files / "truncated.png", "stone", size=SIZE)
+    with pytest.raises(FileNotFoundError, match="nope.png"):
+        opt.load_inputs(files / "nope.png", "stone", size=SIZE)
+    notes = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        photo, _, info = opt.load_inputs(files / "wide.png", "stone", size=SIZE, notice=notes.append)
+    assert photo.shape == (1, 3, SIZE, SIZE) and info["cropped"] and "centred 32x32 crop" in notes[0]
+
+
+def test_cli_capture_end_to_end(files, tmp_path, capsys):
+    from tilegen_mi.cli import main
+
+    out = tmp_path / "cap"
+    rc = main(["capture", str(files / "wide.png"), "--class", "stone", "--generator", str(files / "stone.safetensors"),
+               "--size", str(SIZE), "--steps", "3", "--renderer", "builtin", "--init", "random", "--out", str(out)])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "not square" in err
+    for f in ("target.png", "render.png", "tiled.png", "loss.png", "report.html", "run.json",
+              "material/material.json", "material/albedo.png"):
+        assert (out / f).is_file(), f
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["options"]["steps"] == 3 and rec["seed"] == 0 and len(rec["history"]) == 3
+    assert {"total", "style", "l1", "style_distance"} <= set(rec["final"])
+    assert rec["versions"]["mitsuba"] and rec["timings"]["per_step"] > 0
+    html = (out / "report.html").read_text()
+    assert 'src="tiled.png"' in html and 'src="material/albedo.png"' in html
+    # missing pattern for a conditional class: a clear error, nothing written
+    rc = main(["capture", str(files / "photo.png"), "--class", "tile", "--generator", str(files / "tile.safetensors"),
+               "--size", str(SIZE), "--steps", "1", "--out", str(tmp_path / "nopat")])
+    assert rc == 2 and "--pattern" in capsys.readouterr().err and not (tmp_path / "nopat").exists()
+
+
+def test_interrupted_capture_leaves_no_half_written_folder(files, tmp_path, monkeypatch, stone_G, stone_target):
+    from tilegen_mi.capture import report
+
+    res = opt.capture(stone_target.photo, "stone", generator=stone_G, steps=2, size=SIZE, renderer="builtin",
+                      progress=False, embed_steps=2)
+    out = tmp_path / "out"
+    report.write_outputs(res, out, tiled=False)
+    before = sorted(p.name for p in out.iterdir())
+
+    import tilegen_mi.render as render
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(render, "render_tiled", boom)  # interrupt in the middle of writing
+    with pytest.raises(KeyboardInterrupt):
+        report.write_outputs(res, out, tiled=True)
+    assert sorted(p.name for p in out.iterdir()) == before  # the previous folder is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temporary leftovers
+    new = tmp_path / "new"
+    with pytest.raises(KeyboardInterrupt):
+        report.write_outputs(res, new, tiled=True)
+    assert not new.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    # an interruption during the optimisation never reaches the writer
+    def stop(step, rec):
+        if step == 1:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        opt.capture(stone_target.photo, "stone", generator=stone_G, steps=5, size=SIZE, renderer="builtin",
+                    progress=False, embed_steps=2, callback=stop)
+    # a non-empty folder that is not a capture output is never replaced
+    (tmp_path / "precious").mkdir()
+    (tmp_path / "precious" / "notes.txt").write_text("keep")
+    with pytest.raises(ValueError, match="refusing"):
+        report.write_outputs(res, tmp_path / "precious", tiled=False)
+    assert (tmp_path / "precious" / "notes.txt").read_text() == "keep"
+
+
+def test_loss_plot_draws_png(tmp_path):
+    from PIL import Image
+
+    from tilegen_mi.capture.report import plot_losses
+
+    hist = [{"step": i, "total": 1.0 / (i + 1), "style": 0.5 / (i + 1), "l1": 0.3, "shifted": i % 2 == 1}
+            for i in range(50)]
+    p = plot_losses(hist, tmp_path / "loss.png")
+    im = Image.open(p)
+    assert im.size == (720, 400)
+    assert len(set(im.convert("RGB").tobytes())) > 5  # not blank

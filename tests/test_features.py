@@ -1,0 +1,159 @@
+"""Feature extractors, Gram matrices and the style distance."""
+import pickle
+
+import pytest
+import torch
+
+from tilegen_mi.capture import features as feat
+
+
+@pytest.fixture(autouse=True)
+def _no_env_weights(monkeypatch):
+    monkeypatch.delenv(feat.VGG19_WEIGHTS_ENV, raising=False)
+
+
+def _img(seed, size=48, b=1):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(b, 3, size, size, generator=g)
+    return torch.nn.functional.avg_pool2d(x, 3, 1, 1)  # a little spatial structure
+
+
+def test_default_is_weight_free_filterbank():
+    ex = feat.get_extractor()
+    assert isinstance(ex, feat.FilterBank) and feat.DEFAULT_EXTRACTOR == "filterbank"
+    assert all(not p.requires_grad for p in ex.parameters())
+    assert feat.get_extractor() is ex  # cached
+
+
+@pytest.mark.parametrize("name", ["filterbank", "random-multiscale"])
+def test_style_distance_properties(name):
+    ex = feat.get_extractor(name)
+    a, b = _img(0, 64), _img(1, 64)
+    assert float(feat.style_distance(a, a, ex)) == pytest.approx(0.0, abs=1e-9)
+    d_ab = feat.style_distance(a, b, ex)
+    assert d_ab.shape == (1,) and float(d_ab) > 0
+    assert float(feat.style_distance(b, a, ex)) == pytest.approx(float(d_ab), rel=1e-5)
+    # batch against a single target broadcasts, one distance per item
+    d = feat.style_distance(torch.cat([a, b]), a, ex)
+    assert d.shape == (2,) and float(d[0]) < 1e-4 * float(d_ab) and float(d[1]) == pytest.approx(float(d_ab), rel=1e-4)
+
+
+def test_vgg19_random_runs_on_small_images():
+    ex = feat.get_extractor("vgg19-random")
+    a, b = _img(0, 32), _img(1, 32)
+    assert len(ex(a)) == 5
+    assert float(feat.style_distance(a, a, ex)) == 0.0 and float(feat.style_distance(a, b, ex)) > 0
+
+
+def test_gram_definition():
+    f = torch.randn(2, 4, 5, 6)
+    (g,) = feat.gram_matrices([f])
+    m = f.reshape(2, 4, 30)
+    assert torch.allclose(g, m @ m.transpose(1, 2) / 30)
+    assert torch.allclose(g, g.transpose(1, 2))
+
+
+def test_filterbank_is_translation_invariant_for_circular_shifts():
+    ex = feat.FilterBank(padding="circular").freeze()  # the periodic variant (default pads by reflection)
+    a = _img(3, 64)
+    shifted = torch.roll(a, (8, 16), dims=(2, 3))  # multiples of the pyramid's 2**3
+    d = feat.style_distance(a, shifted, ex, scales=(1.0,))
+    assert float(d) < 1e-6 * float(feat.style_features(a, ex, (1.0,)).abs().mean())
+
+
+def test_style_distance_gradient_matches_finite_differences():
+    ex = feat.FilterBank().double()
+    a = _img(4, 32).double().requires_grad_(True)
+    b = _img(5, 32).double()
+    d = feat.style_distance(a, b, ex)
+    (g,) = torch.autograd.grad(d.sum(), a)
+    v = torch.randn(a.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    eps = 1e-5
+    with torch.no_grad():
+        fd = (feat.style_distance(a + eps * v, b, ex) - feat.style_distance(a - eps * v, b, ex)) / (2 * eps)
+    assert float((g * v).sum()) == pytest.approx(float(fd), rel=1e-4, abs=1e-10)
+
+
+def test_similar_textures_are_closer_than_different_ones():
+    """Two crops of one random texture are closer than crops of textures of different colour/scale."""
+    g = torch.Generator().manual_seed(0)
+    fine = torch.rand(1, 3, 128, 128, generator=g) * torch.tensor([0.9, 0.4, 0.2]).view(1, 3, 1, 1)
+    coarse = torch.nn.functional.interpolate(torch.rand(1, 3, 16, 16, generator=g), size=128, mode="bilinear")
+    ex = feat.get_extractor()
+    a, b = fine[..., :64, :64], fine[..., 64:, 64:]
+    c = coarse[..., :64, :64]
+    assert float(feat.style_distance(a, b, ex)) < 0.5 * float(feat.style_distance(a, c, ex))
+
+
+# ---------------------------------------------------------------------------------------------
+# torchvision-layout VGG19 weights from a local file
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def vgg_source():
+    return feat.VGG19Features(random_seed=123).freeze()
+
+
+def _features_equal(a, b, x):
+    fa, fb = a(x), b(x)
+    return len(fa) == len(fb) == 5 and all(torch.allclose(p, q) for p, q in zip(fa, fb))
+
+
+@pytest.mark.parametrize("fmt", ["pth", "safetensors", "pth-unprefixed"])
+def test_vgg19_loads_torchvision_state_dict(tmp_path, vgg_source, fmt):
+    sd = vgg_source.state_dict()
+    assert "features.0.weight" in sd and "features.34.weight" in sd  # torchvision key layout
+    if fmt == "pth":
+        path = tmp_path / "vgg19.pth"
+        torch.save({**sd, "classifier.0.weight": torch.zeros(2, 2)}, path)  # full vgg19 dicts have a classifier
+    elif fmt == "pth-unprefixed":
+        path = tmp_path / "vgg19_features.pth"
+        torch.save(vgg_source.features.state_dict(), path)  # vgg19().features.state_dict() keys: "0.weight"
+    else:
+        from safetensors.torch import save_file
+
+        path = tmp_path / "vgg19.safetensors"
+        save_file({k: v.contiguous() for k, v in sd.items()}, str(path))
+    ex = feat.get_extractor("vgg19", weights=path)
+    assert isinstance(ex, feat.VGG19Features)
+    assert _features_equal(ex, vgg_source, torch.rand(1, 3, 32, 32))
+
+
+def test_vgg19_weights_from_environment(tmp_path, vgg_source, monkeypatch):
+    path = tmp_path / "env_vgg19.pth"
+    torch.save(vgg_source.state_dict(), path)
+    monkeypatch.setenv(feat.VGG19_WEIGHTS_ENV, str(path))
+    ex = feat.get_extractor()
+    assert isinstance(ex, feat.VGG19Features)
+    assert _features_equal(ex, vgg_source, torch.rand(1, 3, 32, 32))
+
+
+class _Evil:
+    def __reduce__(self):
+        return (print, ("this must never run",))
+
+
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+def test_vgg19_bad_weights_give_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="TILEGEN_VGG19_WEIGHTS"):
+        feat.get_extractor("vgg19")
+    with pytest.raises(FileNotFoundError, match="missing.pth"):
+        feat.get_extractor("vgg19", weights=tmp_path / "missing.pth")
+    junk = tmp_path / "junk.pth"
+    junk.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(ValueError, match="junk.pth"):
+        feat.get_extractor("vgg19", weights=junk)
+    evil = tmp_path / "evil.pth"
+    evil.write_bytes(pickle.dumps({"features.0.weight": _Evil()}))
+    with pytest.raises(ValueError, match="evil.pth"):  # weights_only refuses arbitrary objects
+        feat.get_extractor("vgg19", weights=evil)
+    small = tmp_path / "vgg16ish.pth"
+    torch.save({"features.0.weight": torch.zeros(64, 3, 3, 3), "features.0.bias": torch.zeros(64)}, small)
+    with pytest.raises(ValueError, match="missing"):
+        feat.get_extractor("vgg19", weights=small)
+    with pytest.raises(ValueError, match="unknown feature extractor"):
+        feat.get_extractor("resnet")
+
+
+def test_extractor_rejects_bad_input():
+    with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
+        feat.get_extractor()(torch.rand(1, 1, 32, 32))

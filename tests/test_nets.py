@@ -1,0 +1,229 @@
+"""Properties of the tileable generator / discriminator: periodicity, shift equivariance, growth, I/O."""
+import math
+
+import pytest
+import torch
+
+from tilegen_mi.nets import GeneratorConfig, TileDiscriminator, TileGenerator, load_generator, save_generator
+from tilegen_mi.nets.ops import shift_periodic, upsample2x
+
+SMALL = dict(res=32, start_res=8, enc_bottom=4, z_dim=16, w_dim=16, map_layers=2, channel_base=256,
+             channel_max=32)
+
+
+def _with_noise_weights(G, value=0.7):
+    """Give every noise input a non-zero weight so noise handling is actually exercised."""
+    for m in G.modules():
+        if type(m).__name__ == "NoiseInjection":
+            m.weight.data.fill_(value)
+    return G
+
+
+def _brick_pattern(res, rows=4, cols=2, grout=1, offset=True):
+    """A periodic running-bond pattern (1 = brick face, 0 = grout) as (1, 1, res, res)."""
+    y = torch.arange(res).view(-1, 1)
+    x = torch.arange(res).view(1, -1)
+    rh, bw = res // rows, res // cols
+    row = y // rh
+    xs = (x + (row % 2) * (bw // 2 if offset else 0)) % res
+    face = ((y % rh) >= grout) & ((xs % bw) >= grout)
+    return face.float().view(1, 1, res, res)
+
+
+@pytest.fixture(scope="module")
+def G_cond():
+    torch.manual_seed(0)
+    return _with_noise_weights(TileGenerator(GeneratorConfig(conditional=True, **SMALL))).eval()
+
+
+@pytest.fixture(scope="module")
+def G_uncond():
+    torch.manual_seed(1)
+    cfg = GeneratorConfig(conditional=False, out_channels=6, spatial_latent=4, **dict(SMALL, start_res=4))
+    return _with_noise_weights(TileGenerator(cfg)).eval()
+
+
+def test_upsample_is_periodic_interpolation():
+    x = torch.randn(2, 3, 8, 6)
+    up = upsample2x(x)
+    assert up.shape == (2, 3, 16, 12)
+    # shifting the input by s shifts the output by exactly 2 s
+    assert torch.allclose(upsample2x(torch.roll(x, (3, 1), (2, 3))), torch.roll(up, (6, 2), (2, 3)), atol=1e-6)
+    # the documented formula: out[2i] = .75 x[i] + .25 x[i-1], out[2i+1] = .75 x[i] + .25 x[i+1] (mod size)
+    rows = torch.empty(2, 3, 16, 6)
+    rows[:, :, 0::2] = 0.75 * x + 0.25 * torch.roll(x, 1, 2)
+    rows[:, :, 1::2] = 0.75 * x + 0.25 * torch.roll(x, -1, 2)
+    ref = torch.empty(2, 3, 16, 12)
+    ref[..., 0::2] = 0.75 * rows + 0.25 * torch.roll(rows, 1, 3)
+    ref[..., 1::2] = 0.75 * rows + 0.25 * torch.roll(rows, -1, 3)
+    assert torch.allclose(up, ref, atol=1e-6)
+    assert torch.allclose(up.mean(), x.mean(), atol=1e-6)
+
+
+def test_shift_periodic_integer_and_fraction():
+    x = torch.randn(1, 2, 8, 8)
+    assert torch.equal(shift_periodic(x, 3, -2), torch.roll(x, (3, -2), (2, 3)))
+    half = shift_periodic(x, 0.5, 0)
+    assert torch.allclose(half, 0.5 * (x + torch.roll(x, 1, 2)), atol=1e-6)
+    assert torch.allclose(half.mean(), x.mean(), atol=1e-6)  # mass preserving
+
+
+def test_output_shape_range_and_material(G_cond):
+    p = _brick_pattern(32).repeat(2, 1, 1, 1)
+    with torch.no_grad():
+        x = G_cond(torch.randn(2, 16), p)
+    assert x.shape == (2, 5, 32, 32)
+    assert x.min() >= 0 and x.max() <= 1
+    mat = G_cond.to_material(x)
+    assert mat.albedo.shape == (2, 3, 32, 32) and mat.metallic is None
+    assert mat.height_scale == G_cond.cfg.height_scale
+    mat.validate()
+
+
+def test_exact_periodicity_tiled_input(G_cond, G_uncond):
+    """Generating from a 2x2-tiled pattern (with 2x2-tiled noise) gives the 2x2-tiled output exactly."""
+    p = _brick_pattern(32)
+    z = torch.randn(1, 16)
+    noise = G_cond.make_noise(1, 32)
+    with torch.no_grad():
+        x = G_cond(z, p, noise=noise)
+        big = G_cond(z, p.repeat(1, 1, 2, 2), noise=[n.repeat(1, 1, 2, 2) for n in noise])
+    assert big.shape[-1] == 64
+    assert torch.allclose(big, x.repeat(1, 1, 2, 2), atol=1e-5)
+    noise = G_uncond.make_noise(1, 32)
+    with torch.no_grad():
+        x = G_uncond(z, noise=noise)
+        big = G_uncond(z, noise=[n.repeat(1, 1, 2, 2) for n in noise], size=64)
+    assert torch.allclose(big, x.repeat(1, 1, 2, 2), atol=1e-5)
+
+
+def test_seam_statistics_match_interior(G_cond):
+    """Wrap-around neighbour differences look like interior neighbour differences (no seam)."""
+    p = _brick_pattern(32, rows=4, cols=2)
+    with torch.no_grad():
+        x = G_cond(torch.randn(4, 16), p.repeat(4, 1, 1, 1))
+    # compare the seam column pair against every interior column pair (same number of samples each)
+    col_d = (x[..., 1:] - x[..., :-1]).abs().mean(dim=(0, 1, 2))  # (W-1,)
+    seam_c = (x[..., 0] - x[..., -1]).abs().mean()
+    row_d = (x[..., 1:, :] - x[..., :-1, :]).abs().mean(dim=(0, 1, 3))
+    seam_r = (x[..., 0, :] - x[..., -1, :]).abs().mean()
+    assert col_d.min() * 0.5 <= seam_c <= col_d.max() * 1.5
+    assert row_d.min() * 0.5 <= seam_r <= row_d.max() * 1.5
+
+
+@pytest.mark.parametrize("shift", [(8, 0), (0, 16), (24, 8)])
+def test_shift_equivariance_multiples_of_stride(G_cond, shift):
+    """G(roll(p, s), shift(noise, s)) == roll(G(p, noise), s) for s multiple of the total stride."""
+    stride = G_cond.cfg.total_stride
+    assert stride == 8
+    dy, dx = shift
+    p = _brick_pattern(32)
+    z = torch.randn(2, 16)
+    noise = G_cond.make_noise(2, 32)
+    with torch.no_grad():
+        x = G_cond(z, p, noise=noise)
+        y = G_cond(z, torch.roll(p, (dy, dx), (2, 3)), noise=G_cond.shift_noise(noise, dy, dx, 32))
+    assert torch.allclose(y, torch.roll(x, (dy, dx), (2, 3)), atol=1e-5)
+
+
+def test_non_multiple_shift_is_not_trivially_equivariant(G_cond):
+    """An untrained net is not equivariant at odd shifts: the test above is not vacuous."""
+    p = _brick_pattern(32)
+    z = torch.randn(1, 16)
+    noise = G_cond.make_noise(1, 32)
+    with torch.no_grad():
+        x = G_cond(z, p, noise=noise)
+        y = G_cond(z, torch.roll(p, (3, 5), (2, 3)), noise=G_cond.shift_noise(noise, 3, 5, 32))
+    assert (y - torch.roll(x, (3, 5), (2, 3))).abs().mean() > 1e-3
+
+
+def test_larger_pattern_gives_larger_output(G_cond, G_uncond):
+    p = _brick_pattern(64, rows=8, cols=4)
+    with torch.no_grad():
+        x = G_cond(torch.randn(1, 16), p)
+        u = G_uncond(torch.randn(1, 16), size=(64, 96))
+    assert x.shape == (1, 5, 64, 64)
+    assert u.shape == (1, 6, 64, 96)
+    with pytest.raises(ValueError, match="multiple"):
+        G_cond(torch.randn(1, 16), torch.ones(1, 1, 36, 36))
+
+
+def test_unconditional_spatial_latent_breaks_repetition(G_uncond):
+    """Grown unconditional outputs with fresh noise do not simply repeat the training-size tile."""
+    with torch.no_grad():
+        u = G_uncond(torch.randn(1, 16), size=64)
+    tl, br = u[..., :32, :32], u[..., 32:, 32:]
+    assert (tl - br).abs().mean() > 1e-3
+
+
+def test_truncation_and_w_avg(G_cond):
+    G = TileGenerator(GeneratorConfig(conditional=True, **SMALL))
+    G.train()
+    z = torch.randn(64, 16)
+    G.mapping_forward(z)
+    assert G.w_avg.abs().sum() > 0  # tracked in training mode
+    G.eval()
+    before = G.w_avg.clone()
+    ws = G.mapping_forward(z, truncation=0.0)
+    assert torch.equal(G.w_avg, before)  # not updated in eval mode
+    assert torch.allclose(ws, before.expand_as(ws))
+    assert ws.shape == (64, G.num_ws, 16)
+
+
+def test_gradients_reach_ws_and_noise(G_cond):
+    p = _brick_pattern(32)
+    ws = G_cond.mapping_forward(torch.randn(1, 16)).detach().requires_grad_(True)
+    noise = [n.requires_grad_(True) for n in G_cond.make_noise(1, 32)]
+    x = G_cond.synthesis(ws, p, noise)
+    x.square().mean().backward()
+    assert ws.grad is not None and ws.grad.abs().sum() > 0
+    assert all(n.grad is not None and n.grad.abs().sum() > 0 for n in noise)
+
+
+def test_discriminator_shapes_and_pattern_channel():
+    D = TileDiscriminator(res=32, in_channels=6, channel_base=256, channel_max=32)
+    out = D(torch.rand(4, 5, 32, 32), torch.rand(4, 1, 32, 32))
+    assert out.shape == (4,) and torch.isfinite(out).all()
+    with pytest.raises(ValueError, match="expects"):
+        D(torch.rand(4, 5, 32, 32))
+
+
+def test_generator_file_round_trip(tmp_path, G_uncond):
+    path = tmp_path / "stone.safetensors"
+    save_generator(path, G_uncond, {"kimg": 1.5})
+    assert path.with_suffix(".json").is_file()
+    G2, meta = load_generator(path)
+    assert meta["kimg"] == 1.5 and meta["config"]["conditional"] is False
+    z = torch.randn(2, 16)
+    noise = G_uncond.make_noise(2, 32)
+    with torch.no_grad():
+        assert torch.equal(G_uncond(z, noise=noise), G2(z, noise=noise))
+    assert torch.equal(G2.w_avg, G_uncond.w_avg)
+
+
+def test_load_generator_errors(tmp_path, monkeypatch):
+    monkeypatch.setenv("TILEGEN_WEIGHTS", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match="tilegen train"):
+        load_generator("stone")
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a safetensors file")
+    with pytest.raises(ValueError, match="bad.safetensors"):
+        load_generator(bad)
+
+
+@pytest.mark.parametrize("name", ["tile", "leather", "stone", "metal"])
+def test_shipped_generators_load(name):
+    """Every shipped model loads by class name, produces valid periodic maps and has a class height scale."""
+    from tilegen_mi.util import weights_dir
+
+    if not (weights_dir() / f"{name}.safetensors").is_file():
+        pytest.skip(f"no shipped {name} model")
+    G, meta = load_generator(name)
+    assert G.cfg.material_class == name
+    size = G.cfg.res
+    pattern = _brick_pattern(size, rows=8, cols=4) if G.cfg.conditional else None
+    with torch.no_grad():
+        x = G(torch.randn(2, G.z_dim), pattern, size=size)
+    assert x.shape == (2, 6 if name == "metal" else 5, size, size)
+    G.to_material(x).validate()
+    assert math.isfinite(meta.get("kimg", 0.0))

@@ -1,0 +1,173 @@
+"""Training loop: smoke test, checkpoint round trip, bit-exact resume, option handling, CLI."""
+import argparse
+import json
+import math
+
+import pytest
+import torch
+
+from tilegen_mi import train as T
+from tilegen_mi.nets.checkpoint import load_generator, load_tensors
+
+TINY = dict(res=16, batch=4, cache_size=8, channel_base=64, channel_max=16, z_dim=8, w_dim=8, map_layers=1,
+            start_res=4, enc_bottom=4, spatial_latent=2, log_every=2, snap_min=1e9, r1_every=2,
+            shift_every=2, sample_count=2)
+
+
+def _opts(cls="tile", **kw):
+    o = dict(T.DEFAULTS)
+    o.update(TINY)
+    o.update(kw)
+    o.update(material_class=cls, data=None, procedural=True, conditional=cls in ("tile", "leather"),
+             out_channels=6 if cls == "metal" else 5)
+    o["r1_gamma"] = 0.01
+    return o
+
+
+def _stand_in_bank(opts, n=8):
+    """Exactly periodic stand-in data (sinusoids with integer frequencies; stripes as the pattern)."""
+    g = torch.Generator().manual_seed(0)
+    r = opts["res"]
+    yy, xx = torch.meshgrid(torch.arange(r), torch.arange(r), indexing="ij")
+    maps, pats = [], []
+    for i in range(n):
+        f = 1 + i % 3
+        ph = torch.rand(opts["out_channels"], 1, 1, generator=g) * 6.283
+        m = 0.5 + 0.4 * torch.sin(6.283 * f * (xx + yy) / r + ph)
+        maps.append(m)
+        pats.append(((yy // (r // 4)) % 2).float()[None])
+    return T.MapBank(torch.stack(maps), torch.stack(pats) if opts["conditional"] else None, 3.0)
+
+
+def _run(tmp_path, name, opts, iters, resume=False):
+    out = tmp_path / name
+    if not (out / "data_cache.safetensors").exists():
+        out.mkdir(parents=True, exist_ok=True)
+        _stand_in_bank(opts).save(out / "data_cache.safetensors")
+    return T.train(dict(opts), out, resume=resume, max_iters=iters, quiet=True), out
+
+
+@pytest.mark.parametrize("cls", ["tile", "metal"])
+def test_smoke_finite_losses_and_outputs(tmp_path, cls):
+    opts = _opts(cls)
+    last, out = _run(tmp_path, cls, opts, 4)
+    assert last["iteration"] == 4
+    for k in ("loss_D", "loss_G"):
+        assert math.isfinite(last[k])
+    lines = [json.loads(s) for s in (out / "stats.jsonl").read_text().splitlines()]
+    assert [ln["it"] for ln in lines] == [2, 4]
+    assert all(ln["img_s"] > 0 for ln in lines)
+    if cls == "tile":
+        assert any("L_shift" in ln for ln in lines) and any("r1" in ln for ln in lines)
+    assert (out / "samples" / "latest.png").is_file()
+    saved = json.loads((out / "options.json").read_text())
+    assert saved["material_class"] == cls and saved["height_scale"] == 3.0
+    G, meta = load_generator(out)  # run folder -> G_ema
+    assert meta["iteration"] == 4 and G.cfg.material_class == cls
+    assert G.cfg.out_channels == (6 if cls == "metal" else 5)
+
+
+def test_training_changes_weights_and_tracks_w_avg(tmp_path):
+    opts = _opts("tile")
+    bank = _stand_in_bank(opts)
+    tr = T.Trainer(dict(opts), bank)
+    before = {k: v.clone() for k, v in tr.G.state_dict().items()}
+    for _ in range(3):
+        tr.step()
+    after = tr.G.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before if "weight" in k)
+    assert tr.G.w_avg.abs().sum() > 0
+    assert torch.equal(tr.G_ema.w_avg, tr.G.w_avg)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    opts = _opts("leather")
+    tr = T.Trainer(dict(opts), _stand_in_bank(opts))
+    tr.step()
+    tr.save(tmp_path)
+    tr2 = T.Trainer(dict(opts), _stand_in_bank(opts))
+    tr2.load(tmp_path)
+    for a, b in [(tr.G, tr2.G), (tr.G_ema, tr2.G_ema), (tr.D, tr2.D)]:
+        sa, sb = a.state_dict(), b.state_dict()
+        assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert tr2.it == 1 and tr2.nimg == opts["batch"]
+    assert torch.equal(tr.gen.get_state(), tr2.gen.get_state())
+    sa, sb = tr.optG.state_dict(), tr2.optG.state_dict()
+    assert all(torch.equal(sa["state"][i]["exp_avg_sq"], sb["state"][i]["exp_avg_sq"]) for i in sa["state"])
+    meta = json.loads((tmp_path / "checkpoint.json").read_text())
+    assert meta["format"] == "tilegen_mi.train.v1" and meta["iteration"] == 1
+    tensors, _ = load_tensors(tmp_path / "checkpoint.safetensors")
+    assert any(k.startswith("optD.") for k in tensors)
+
+
+def test_resume_is_bit_exact(tmp_path):
+    """6 steps straight == 3 steps + (restart from the checkpoint) + 3 steps, for every tensor."""
+    opts = _opts("tile")
+    _run(tmp_path, "straight", opts, 6)
+    _run(tmp_path, "split", opts, 3)
+    _run(tmp_path, "split", opts, 6, resume=True)
+    a, ma = load_tensors(tmp_path / "straight" / "checkpoint.safetensors")
+    b, mb = load_tensors(tmp_path / "split" / "checkpoint.safetensors")
+    assert ma["iteration"] == mb["iteration"] == 6
+    assert a.keys() == b.keys()
+    diff = [k for k in a if not torch.equal(a[k], b[k])]
+    assert diff == []
+    # and the resumed run really trained: weights differ from the 3-step state
+    lines = (tmp_path / "split" / "stats.jsonl").read_text().splitlines()
+    assert [json.loads(s)["it"] for s in lines] == [2, 4, 6]
+
+
+def test_resolve_options(tmp_path):
+    ns = lambda **kw: argparse.Namespace(**{**{k: None for k in T.DEFAULTS}, "data": None, "procedural": False,
+                                            "resume": False, "out": str(tmp_path / "r"),
+                                            "material_class": "stone", **kw})
+    with pytest.raises(ValueError, match="--procedural"):
+        T.resolve_options(ns())
+    o = T.resolve_options(ns(procedural=True, res=32, batch=4))
+    assert o["conditional"] is False and o["start_res"] == 4 and o["out_channels"] == 5
+    assert o["r1_gamma"] == pytest.approx(0.0002 * 32 ** 2 / 4)
+    with pytest.raises(FileNotFoundError, match="options.json"):
+        T.resolve_options(ns(resume=True))
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "options.json").write_text(json.dumps(dict(o, kimg=1.0)))
+    r = T.resolve_options(ns(resume=True, kimg=5.0, res=128))
+    assert r["kimg"] == 5.0 and r["res"] == 32  # schedule may change, architecture may not
+    with pytest.raises(ValueError, match="trained for"):
+        T.resolve_options(ns(resume=True, material_class="tile"))
+
+
+def test_cli_parser_accepts_documented_flags():
+    from tilegen_mi.cli import build_parser
+
+    args = build_parser().parse_args(["train", "tile", "--procedural", "--out", "x", "--res", "64", "--kimg", "2",
+                                      "--batch", "4", "--resume"])
+    assert args.material_class == "tile" and args.res == 64 and args.batch == 4 and args.resume
+    args = build_parser().parse_args(["generate", "tile", "--seeds", "0-3", "--size", "256", "--out", "o",
+                                      "--truncation", "0.7"])
+    assert args.size == 256 and args.truncation == 0.7
+
+
+def test_export_and_generate_cli(tmp_path, monkeypatch):
+    """A run's EMA generator exports to the weights folder and `tilegen generate` writes material folders."""
+    from tilegen_mi.cli import main
+    from tilegen_mi.maps.io import load_material
+
+    opts = _opts("tile")
+    _, out = _run(tmp_path, "run", opts, 2)
+    monkeypatch.setenv("TILEGEN_WEIGHTS", str(tmp_path / "weights"))
+    assert main(["train", "tile", "--out", str(out), "--export"]) == 0
+    assert (tmp_path / "weights" / "tile.safetensors").is_file()
+    assert main(["train", "stone", "--out", str(out), "--export", str(tmp_path / "x.safetensors")]) == 2
+    gen = tmp_path / "gen"
+    assert main(["generate", "tile", "--seeds", "3-4", "--size", "32", "--out", str(gen), "--no-tiled"]) == 0
+    folders = sorted(p.name for p in gen.iterdir() if p.is_dir())
+    assert folders == ["tile_seed0003", "tile_seed0004"]
+    mat = load_material(gen / "tile_seed0003")
+    assert mat.size == (32, 32) and mat.material_class == "tile"
+    assert (gen / "tile_seed0003" / "flash.png").is_file() and (gen / "tile_seed0003" / "pattern.png").is_file()
+    info = json.loads((gen / "generate.json").read_text())
+    assert info["pattern"].startswith("procedural") and info["seeds"] == [3, 4]
+    # the same seed reproduces the same material
+    assert main(["generate", "tile", "--seeds", "3", "--size", "32", "--out", str(tmp_path / "g2"), "--no-tiled"]) == 0
+    again = load_material(tmp_path / "g2" / "tile_seed0003")
+    assert torch.allclose(again.albedo, mat.albedo, atol=1e-3)

@@ -1,0 +1,148 @@
+"""Photo-like capture targets made by the package itself (no real photo needed).
+
+A procedural material of :mod:`tilegen_mi.data` is generated ``extent`` times larger than the target and a
+window of it is cropped at a seeded offset, so the target is **not** tileable (its opposite edges come from
+different places of the larger material). The window is rendered like a phone flash photo:
+
+* the flash sits slightly beside the lens (``light_offset``), so the highlight is off-centre and the falloff
+  is not exactly the capture model's;
+* exposure gain and white-balance jitter;
+* vignetting ``1 - v r^2`` (r = distance from the centre, 1 at the corners);
+* sensor noise on the linear signal (shot noise ``~ sqrt(x)`` + read noise);
+* clamp + gamma 2.2 (the display convention) and 8-bit quantisation.
+
+Everything is deterministic in (class, seed, res).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import torch
+
+from ..maps.material import Material
+
+
+@dataclass
+class PhotoTarget:
+    """A synthetic flash photo with its ground truth.
+
+    Attributes:
+        photo: (1, 3, res, res) display-encoded, 8-bit quantised values in [0, 1].
+        material: the ground-truth (1, ...) material window shown in the photo (res x res, not periodic).
+        pattern: (1, 1, res, res) pattern window for conditional classes (exactly aligned), else None.
+        clean: (1, 3, res, res) linear render of ``material`` under the photo's light (no noise/vignetting).
+        meta: parameters used.
+    """
+
+    photo: torch.Tensor
+    material: Material
+    pattern: Optional[torch.Tensor]
+    clean: torch.Tensor
+    meta: dict = field(default_factory=dict)
+
+
+def photo_like_target(cls: str, seed: int, res: int = 256, extent: float = 1.5,
+                      light_offset: tuple[float, float] | None = None, vignetting: float = 0.18,
+                      shot_noise: float = 0.004, read_noise: float = 0.004, gain_jitter: float = 0.08,
+                      wb_jitter: float = 0.04, pattern_res: Optional[int] = None) -> PhotoTarget:
+    """Make a phone-flash-like photo of a procedural material.
+
+    Args:
+        cls: material class.
+        seed: procedural material seed (also seeds crop offset, jitter and noise).
+        res: photo side in pixels.
+        extent: the procedural material is ``round(extent * res)`` pixels (one period); the photo shows a
+            ``res`` window of it (extent > 1 makes the photo non-tileable).
+        light_offset: (x, y) of the flash beside the lens in plane units (the plane is 4 wide, 4 away);
+            default: a seeded offset of about 0.15.
+        vignetting: darkening at the corners (0 = none).
+        shot_noise: shot-noise scale (std = shot_noise * sqrt(linear value)).
+        read_noise: read-noise std (linear).
+        gain_jitter: relative exposure jitter (uniform +-).
+        wb_jitter: relative per-channel white-balance jitter (uniform +-).
+        pattern_res: return the pattern at this side instead of ``res`` (a larger pattern gives a larger
+            capture; it is cropped from a correspondingly larger window of the procedural material).
+
+    Returns:
+        A :class:`PhotoTarget`.
+    """
+    from ..data import sample_material
+    from ..maps.color import tonemap
+    from ..render import render_flash
+
+    if res < 16:
+        raise ValueError(f"res must be >= 16, got {res}")
+    if extent < 1:
+        raise ValueError(f"extent must be >= 1, got {extent}")
+    g = torch.Generator().manual_seed(int(seed) * 7919 + 17)
+
+    def u(a, b, shape=()):
+        return a + (b - a) * torch.rand(shape, generator=g)
+
+    big = max(res, int(round(extent * res)))
+    if pattern_res is not None:
+        big = max(big, int(pattern_res) + 8)
+    mat, pat = sample_material(cls, int(seed), res=big)
+    oy, ox = (int(v) for v in torch.randint(0, big, (2,), generator=g))
+    rolled = mat.roll(-oy, -ox)
+    win = rolled.map_tensors(lambda t: t[..., :res, :res]).replace(meta={**mat.meta, "window": [oy, ox, res]})
+    pat_win = None
+    if pat is not None:
+        pr = res if pattern_res is None else int(pattern_res)
+        pat_win = torch.roll(pat, (-oy, -ox), dims=(2, 3))[..., :pr, :pr].clone()
+    if light_offset is None:
+        ang = float(u(0, 2 * math.pi))
+        light_offset = (0.15 * math.cos(ang), 0.15 * math.sin(ang))
+    lp = (float(light_offset[0]), float(light_offset[1]), 4.0)
+    gain = float(u(1 - gain_jitter, 1 + gain_jitter))
+    wb = u(1 - wb_jitter, 1 + wb_jitter, (3,)).view(1, 3, 1, 1)
+    with torch.no_grad():
+        clean = render_flash(win, light_pos=lp)
+        yy, xx = torch.meshgrid(torch.linspace(-1, 1, res), torch.linspace(-1, 1, res), indexing="ij")
+        r2 = (xx ** 2 + yy ** 2) / 2.0
+        lin = clean * gain * wb * (1 - vignetting * r2)
+        sigma = torch.sqrt((shot_noise ** 2) * lin.clamp_min(0) + read_noise ** 2)
+        lin = lin + sigma * torch.randn(lin.shape, generator=g)
+        photo = torch.round(tonemap(lin) * 255.0) / 255.0
+    meta = {"class": cls, "seed": int(seed), "res": int(res), "period": big, "offset": [oy, ox],
+            "light_pos": list(lp), "gain": gain, "white_balance": wb.flatten().tolist(), "vignetting": vignetting,
+            "shot_noise": shot_noise, "read_noise": read_noise}
+    return PhotoTarget(photo=photo.clamp(0, 1), material=win, pattern=pat_win, clean=clean, meta=meta)
+
+
+def flash_falloff(res: int, light_pos=(0.0, 0.0, 4.0)) -> torch.Tensor:
+    """(1, 1, res, res) radiance of a flat white Lambertian plane under the flash (cos / d^2 falloff), the
+    reference signal of the highlight-leakage measure."""
+    from ..render import render_flash
+
+    white = Material.constant((res, res), albedo=(1.0, 1.0, 1.0), roughness=1.0, height=0.5)
+    with torch.no_grad():
+        return render_flash(white, light_pos=light_pos).mean(1, keepdim=True)
+
+
+def highlight_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None) -> float:
+    """Pearson correlation, across pixels, of the albedo's luminance with the flash falloff.
+
+    Near 0 when nothing of the flash is baked into the albedo; positive when the albedo brightens toward
+    the highlight.
+
+    Args:
+        albedo: (1, 3, H, W) linear albedo.
+        falloff: (1, 1, H, W) falloff image (default :func:`flash_falloff`).
+    """
+    h, w = albedo.shape[-2:]
+    if falloff is None:
+        falloff = flash_falloff(h)
+    if falloff.shape[-2:] != (h, w):
+        falloff = torch.nn.functional.interpolate(falloff, size=(h, w), mode="bilinear", align_corners=False)
+    lum = (albedo.detach() * torch.tensor([0.2126, 0.7152, 0.0722]).view(1, 3, 1, 1)).sum(1).flatten()
+    f = falloff.detach().flatten()
+    lum = lum - lum.mean()
+    f = f - f.mean()
+    den = (lum.norm() * f.norm()).clamp_min(1e-12)
+    return float((lum * f).sum() / den)
+
+
+__all__ = ["PhotoTarget", "photo_like_target", "flash_falloff", "highlight_leakage"]

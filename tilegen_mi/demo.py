@@ -1,0 +1,85 @@
+"""``tilegen demo``: the main job end to end on embedded defaults.
+
+1. Makes a phone-flash-like photo of a procedural material the package generates itself
+   (:func:`tilegen_mi.capture.target.photo_like_target`: off-axis flash, vignetting, sensor noise, gamma,
+   8-bit; a crop of a larger material, so the photo is not tileable), with its pattern for tile/leather.
+2. Captures a tileable material from it with the shipped generator of the class and Mitsuba in the loop.
+3. Writes the capture folder (material, renders, 2x2 tiled render, loss plot, report.html, run.json) plus the
+   ground-truth material, and prints how close the capture is (style distance of the renders, mean colour).
+
+Defaults are small so it finishes in a few minutes on 2 CPU cores (128 px, 200 steps); ``--size 256
+--steps 500`` is the paper's setting.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from .maps.material import CLASSES
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--class", dest="cls", default="tile", choices=CLASSES, help="material class (default tile)")
+    p.add_argument("--seed", type=int, default=7, help="seed of the synthetic photo and capture (default 7)")
+    p.add_argument("--steps", type=int, default=200, help="optimisation steps (default 200; paper 500)")
+    p.add_argument("--size", type=int, default=128, help="photo / render side (default 128; paper 256)")
+    p.add_argument("--renderer", choices=("mitsuba", "builtin"), default="mitsuba",
+                   help="renderer in the loop (default mitsuba)")
+    p.add_argument("--method", choices=("gan", "pixel"), default="gan", help="capture method (default gan)")
+    p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
+    p.add_argument("--generator", default=None, help="generator file (default: the shipped model of --class)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+
+
+def run(args) -> int:
+    import torch
+
+    from .capture.features import style_distance
+    from .capture.optimize import CaptureOptions, capture
+    from .capture.report import _guard_out, write_outputs
+    from .capture.target import highlight_leakage, photo_like_target
+    from .maps.color import tonemap
+    from pathlib import Path
+
+    if args.threads:
+        torch.set_num_threads(int(args.threads))
+    out = Path(os.path.abspath(args.out))
+    _guard_out(out)
+    G = None
+    if args.method == "gan":
+        from .nets import load_generator
+
+        G, gmeta = load_generator(args.generator or args.cls)
+    tgt = photo_like_target(args.cls, args.seed, res=args.size)
+    print(f"demo: synthetic {args.cls} flash photo (seed {args.seed}, {args.size}x{args.size}, not tileable); "
+          f"capturing with {args.method} + {args.renderer} for {args.steps} steps", file=sys.stderr)
+    opts = CaptureOptions(method=args.method, steps=args.steps, size=args.size, renderer=args.renderer,
+                          seed=args.seed)
+    res = capture(tgt.photo, args.cls, pattern=tgt.pattern, generator=G, options=opts)
+    with torch.no_grad():
+        from .render import get_renderer
+
+        r = get_renderer("mitsuba", res=args.size, spp=16) if args.renderer == "mitsuba" else get_renderer("builtin")
+        gt_img = tonemap(r(tgt.material, seed=1))
+        cap_img = tonemap(r(res.material.map_tensors(lambda t: t[..., :args.size, :args.size]), seed=1,
+                            light_scale=res.light_scale))
+        sd = float(style_distance(cap_img, gt_img, None))
+        sd_photo = float(style_distance(tgt.photo, gt_img, None))
+        colour = float((cap_img.mean((2, 3)) - gt_img.mean((2, 3))).abs().mean())
+    summary = {"demo": {"class": args.cls, "seed": args.seed, "target": tgt.meta,
+                        "style_distance_capture_vs_truth": sd, "style_distance_photo_vs_truth": sd_photo,
+                        "mean_colour_error": colour,
+                        "leakage_capture": highlight_leakage(res.material.albedo[..., :args.size, :args.size]),
+                        "leakage_truth": highlight_leakage(tgt.material.albedo)}}
+    write_outputs(res, out, inputs={"photo": f"synthetic {args.cls} seed {args.seed}",
+                                    "pattern": "procedural" if tgt.pattern is not None else None},
+                  extra=summary, extra_materials={"ground_truth": tgt.material},
+                  extra_images={"truth_render.png": gt_img})
+    d = summary["demo"]
+    print(f"demo: done in {res.timings['total']:.0f} s ({res.timings['per_step']:.2f} s/step). Style distance "
+          f"of the capture's render to the truth's render {d['style_distance_capture_vs_truth']:.4g} (the noisy "
+          f"photo itself: {d['style_distance_photo_vs_truth']:.4g}); mean colour error {d['mean_colour_error']:.3f}; "
+          f"highlight leakage {d['leakage_capture']:+.2f} (truth {d['leakage_truth']:+.2f}).")
+    print(f"open {out / 'report.html'}")
+    return 0

@@ -1,0 +1,14 @@
+"""Tileable StyleGAN2 generator and discriminator for SVBRDF maps (paper §3).
+
+Public API:
+    TileGenerator, GeneratorConfig: the generator (see :mod:`tilegen_mi.nets.generator`).
+    TileDiscriminator, DiscriminatorConfig: the residual discriminator.
+    load_generator(class_name_or_path) -> (G, meta): shipped weights by class name, no download.
+    save_generator(path, G, extra=None): write a generator file (safetensors + JSON).
+"""
+from .checkpoint import load_generator, save_generator
+from .discriminator import DiscriminatorConfig, TileDiscriminator
+from .generator import GeneratorConfig, TileGenerator
+
+__all__ = ["TileGenerator", "GeneratorConfig", "TileDiscriminator", "DiscriminatorConfig", "load_generator",
+           "save_generator"]

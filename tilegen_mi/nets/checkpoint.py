@@ -1,0 +1,242 @@
+"""Safetensors checkpoints (never pickles) and loading of shipped generators.
+
+Two formats:
+
+* **Generator file** ``<name>.safetensors`` (+ ``<name>.json`` sidecar): the EMA generator's state dict,
+  with the metadata JSON (architecture config, class, training progress) also embedded in the safetensors
+  header under the key ``"tilegen"``. Shipped models live in ``tilegen_mi/weights/<class>.safetensors``.
+* **Training checkpoint** ``checkpoint.safetensors`` (+ ``checkpoint.json``): G, G_ema, D, both Adam states,
+  and the RNG states (torch, the training generator, numpy, python) needed to resume bit-exactly.
+
+All writes are atomic (:func:`tilegen_mi.util.atomic_path`).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ..util import atomic_path, weights_dir, write_json
+
+META_KEY = "tilegen"
+FORMAT = "tilegen_mi.generator.v1"
+
+
+# ------------------------------------------------------------------------------------------------
+# low-level safetensors helpers
+# ------------------------------------------------------------------------------------------------
+def save_tensors(path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    """Atomically write ``tensors`` with ``meta`` (JSON) embedded in the header, plus a ``.json`` sidecar."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    clean = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
+    with atomic_path(path) as tmp:
+        save_file(clean, str(tmp), metadata={META_KEY: json.dumps(meta, default=_jsonable)})
+        os.chmod(tmp, 0o644)
+    write_json(path.with_suffix(".json"), meta)
+
+
+def load_tensors(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
+    """Read a file written by :func:`save_tensors` -> (tensors, meta)."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such checkpoint file")
+    try:
+        out = {}
+        with safe_open(str(path), framework="pt") as f:
+            header = f.metadata() or {}
+            for k in f.keys():
+                out[k] = f.get_tensor(k)
+    except Exception as e:  # corrupt / not safetensors
+        raise ValueError(f"{path}: not a readable safetensors file ({e}); re-export or re-download it") from e
+    meta: dict = {}
+    if META_KEY in header:
+        meta = json.loads(header[META_KEY])
+    elif path.with_suffix(".json").is_file():
+        meta = json.loads(path.with_suffix(".json").read_text())
+    return out, meta
+
+
+def _jsonable(o):
+    if isinstance(o, Path):
+        return str(o)
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def prefixed(prefix: str, sd: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {f"{prefix}.{k}": v for k, v in sd.items()}
+
+
+def unprefixed(prefix: str, tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    p = prefix + "."
+    return {k[len(p):]: v for k, v in tensors.items() if k.startswith(p)}
+
+
+# ------------------------------------------------------------------------------------------------
+# optimiser and RNG state <-> tensors + JSON
+# ------------------------------------------------------------------------------------------------
+def optimizer_to_tensors(opt: torch.optim.Optimizer, prefix: str) -> tuple[dict, dict]:
+    """Flatten an optimiser state dict into tensors (by parameter index) and JSON-able metadata."""
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for idx, st in sd["state"].items():
+        for k, v in st.items():
+            if isinstance(v, torch.Tensor):
+                tensors[f"{prefix}.{idx}.{k}"] = v
+            else:
+                scalars[f"{idx}.{k}"] = v
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def optimizer_from_tensors(opt: torch.optim.Optimizer, prefix: str, tensors: dict, meta: dict) -> None:
+    state: dict[int, dict] = {}
+    p = prefix + "."
+    for k, v in tensors.items():
+        if k.startswith(p):
+            idx, name = k[len(p):].split(".", 1)
+            state.setdefault(int(idx), {})[name] = v.clone()
+    for k, v in meta.get("scalars", {}).items():
+        idx, name = k.split(".", 1)
+        state.setdefault(int(idx), {})[name] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+def rng_to_tensors(gen: torch.Generator | None) -> tuple[dict, dict]:
+    """Capture torch / training-generator / numpy / python RNG states."""
+    import random
+
+    import numpy as np
+
+    tensors = {"rng.torch": torch.get_rng_state()}
+    if gen is not None:
+        tensors["rng.gen"] = gen.get_state()
+    np_state = np.random.get_state()
+    tensors["rng.numpy"] = torch.from_numpy(np.asarray(np_state[1], dtype=np.int64))
+    py = random.getstate()
+    meta = {"numpy": [np_state[0], int(np_state[2]), int(np_state[3]), float(np_state[4])],
+            "python": [py[0], list(py[1]), py[2]]}
+    return tensors, meta
+
+
+def rng_from_tensors(tensors: dict, meta: dict, gen: torch.Generator | None) -> None:
+    import random
+
+    import numpy as np
+
+    torch.set_rng_state(tensors["rng.torch"])
+    if gen is not None and "rng.gen" in tensors:
+        gen.set_state(tensors["rng.gen"])
+    n = meta["numpy"]
+    np.random.set_state((n[0], tensors["rng.numpy"].numpy().astype(np.uint32), n[1], n[2], n[3]))
+    p = meta["python"]
+    random.setstate((p[0], tuple(p[1]), p[2]))
+
+
+# ------------------------------------------------------------------------------------------------
+# generators
+# ------------------------------------------------------------------------------------------------
+def save_generator(path: str | os.PathLike, G, extra: dict | None = None) -> dict:
+    """Write ``G``'s state dict + metadata (config, format) to ``path`` (.safetensors) and ``.json``."""
+    meta = {"format": FORMAT, "config": G.cfg.to_dict(), "material_class": G.cfg.material_class,
+            "num_ws": G.num_ws}
+    meta.update(extra or {})
+    save_tensors(path, G.state_dict(), meta)
+    return meta
+
+
+def generator_from_tensors(tensors: dict, meta: dict, source: str = "checkpoint"):
+    from .generator import GeneratorConfig, TileGenerator
+
+    if "config" not in meta:
+        raise ValueError(f"{source}: metadata has no 'config'; it is not a tilegen generator file")
+    G = TileGenerator(GeneratorConfig.from_dict(meta["config"]))
+    missing, unexpected = G.load_state_dict(tensors, strict=False)
+    if missing or unexpected:
+        raise ValueError(f"{source}: weights do not match the stored config (missing {missing[:4]}, "
+                         f"unexpected {unexpected[:4]})")
+    return G.eval().requires_grad_(False)
+
+
+def resolve_generator_path(name_or_path: str | os.PathLike) -> Path:
+    """Class name -> ``weights_dir()/<name>.safetensors``; a file path is used as is; a run folder resolves
+    to its ``G_ema.safetensors`` (or ``checkpoint.safetensors``)."""
+    p = Path(name_or_path)
+    if p.is_dir():
+        for cand in ("G_ema.safetensors", "checkpoint.safetensors"):
+            if (p / cand).is_file():
+                return p / cand
+        raise FileNotFoundError(f"{p}: folder has no G_ema.safetensors or checkpoint.safetensors")
+    if p.suffix == ".safetensors" or p.exists() or os.sep in str(name_or_path):
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: no such generator file")
+        return p
+    cand = weights_dir() / f"{name_or_path}.safetensors"
+    if not cand.is_file():
+        have = sorted(q.stem for q in weights_dir().glob("*.safetensors")) if weights_dir().is_dir() else []
+        raise FileNotFoundError(
+            f"no shipped generator for {name_or_path!r}: {cand} is missing (available: {have or 'none'}); "
+            f"train one with `tilegen train {name_or_path} --procedural --out runs/{name_or_path}`, ship it with "
+            f"`tilegen train {name_or_path} --out runs/{name_or_path} --export`, or pass a file path")
+    return cand
+
+
+def load_generator(name_or_path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[Any, dict]:
+    """Load a generator by class name (shipped weights, no download), file path or run folder.
+
+    Args:
+        name_or_path: ``"tile"``, ``"leather"``, ``"stone"``, ``"metal"`` (looked up in
+            ``tilegen_mi/weights/``), a ``.safetensors`` generator/training checkpoint, or a run folder.
+        device: torch device for the returned model.
+
+    Returns:
+        (G, meta): a frozen :class:`~tilegen_mi.nets.generator.TileGenerator` in eval mode, and its metadata
+        dict (``config``, ``material_class``, training progress, ...).
+
+    Raises:
+        FileNotFoundError: unknown class / missing file (the message says how to produce it).
+        ValueError: the file is not a tilegen generator.
+    """
+    path = resolve_generator_path(name_or_path)
+    tensors, meta = load_tensors(path)
+    if meta.get("format") == "tilegen_mi.train.v1":  # a training checkpoint: use the EMA generator
+        tensors = unprefixed("G_ema", tensors)
+        meta = dict(meta, config=meta["G_config"])
+    G = generator_from_tensors(tensors, meta, str(path)).to(device)
+    meta = dict(meta, path=str(path))
+    return G, meta
+
+
+def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | None = None,
+                     expect_class: str | None = None) -> Path:
+    """Copy a run's EMA generator into a shippable generator file (default ``weights_dir()/<class>``).
+
+    Reads ``RUN/G_ema.safetensors`` (written with every checkpoint), re-saves it with its training
+    progress in the metadata and returns the written path.
+    """
+    import datetime
+
+    run_dir = Path(run_dir)
+    G, meta = load_generator(run_dir)
+    cls = G.cfg.material_class
+    if expect_class is not None and cls != expect_class:
+        raise ValueError(f"{run_dir} holds a {cls!r} generator, not {expect_class!r}")
+    if out_path is None:
+        if not cls:
+            raise ValueError(f"{run_dir}: generator has no material class; pass an output path")
+        out_path = weights_dir() / f"{cls}.safetensors"
+    training = meta.get("training", {})
+    extra = {"kimg": meta.get("kimg"), "iteration": meta.get("iteration"), "source_run": run_dir.name,
+             "exported": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+             "training": {k: training.get(k) for k in ("res", "batch", "lr", "r1_gamma", "shift_weight",
+                                                       "ema_kimg", "cache_size", "seed", "procedural", "data")}}
+    save_generator(out_path, G, extra)
+    return Path(out_path)
+

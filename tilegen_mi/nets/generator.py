@@ -1,0 +1,347 @@
+"""The tileable StyleGAN2-style SVBRDF generator (conditional and unconditional).
+
+Layout (all spatial ops wrap around, see :mod:`tilegen_mi.nets.ops`):
+
+* **Mapping**: PixelNorm + ``map_layers`` equalised linear layers (lr multiplier 0.01, leaky ReLU),
+  z (B, z_dim) ~ N(0, I) -> w (B, w_dim). A running mean ``w_avg`` is tracked in training mode and used
+  for truncation and as the mean initialisation of inverse rendering.
+* **Start grid** F0 of shape (B, C0, S, S) with ``S = size / 2**n_up``:
+
+  - conditional (tile, leather): a CollageGAN-like encoder maps the pattern (B, 1, H, W) in [0, 1]
+    (mapped to [-1, 1]) through a 1x1 conv and residual stride-2 down blocks to H/2**n_down, then a
+    small U-Net up path (upsample + conv, concatenate the encoder feature of the same size) back to S.
+    The result replaces StyleGAN2's constant; z stays random (no KL term).
+  - unconditional (stone, metal): a learned constant (C0, S0, S0) tiled k x k for a k-times larger output,
+    plus a learned 1x1 projection of a random periodic *spatial latent* field (B, L, S, S) (the first
+    entry of the noise list). The constant alone would repeat the training-size layout k x k when grown;
+    the spatial latent lets large-scale structure vary across the enlarged grid, so big outputs do not
+    repeat with the training period.
+* **Synthesis**: ``n_up`` blocks of [upsampling modulated 3x3 conv, modulated 3x3 conv, ToMaps 1x1
+  (modulated, no demodulation) added to the upsampled skip]. Each conv gets its own noise map scaled by a
+  learned scalar (initialised to 0). Block i uses w indices 2i, 2i+1, 2i+2, so ``num_ws = 2 n_up + 1``.
+* **Output**: ``clamp(0.55 tanh(0.4 skip) + 0.5, 0, 1)`` -> (B, C, H, W) in [0, 1], channels [albedo RGB (linear), height,
+  roughness] plus metallic for the metal class (C = 6).
+
+The network is fully convolutional: a pattern (or requested ``size``) k times larger gives maps k times
+larger with the same feature size in pixels. It is exactly periodic for any input size that is a multiple
+of the total stride, and shift-equivariant for shifts that are multiples of the total stride.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import torch
+import torch.nn as nn
+
+from .ops import (CircConv2d, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps, shift_periodic,
+                  upsample2x)
+
+
+@dataclass
+class GeneratorConfig:
+    """Architecture hyper-parameters (stored verbatim in checkpoint metadata).
+
+    Attributes:
+        res: training resolution (output size for a training-size pattern), a power of two.
+        out_channels: 5 (albedo3, height, roughness) or 6 (+ metallic).
+        conditional: pattern-conditioned (tile, leather) or unconditional (stone, metal).
+        start_res: start-grid size S at the training resolution (n_up = log2(res / start_res)).
+        enc_bottom: smallest encoder feature size at the training resolution (conditional only).
+        z_dim, w_dim: latent sizes.
+        map_layers: mapping-network depth.
+        channel_base, channel_max: feature channels at size r are ``min(channel_max, channel_base // r)``.
+        spatial_latent: channels of the unconditional spatial latent field (0 disables it).
+        material_class: class name written into generated materials.
+        height_scale: normal intensity (slope per pixel) of generated materials.
+    """
+
+    res: int = 64
+    out_channels: int = 5
+    conditional: bool = True
+    start_res: int = 8
+    enc_bottom: int = 4
+    z_dim: int = 128
+    w_dim: int = 128
+    map_layers: int = 4
+    channel_base: int = 4096
+    channel_max: int = 128
+    spatial_latent: int = 8
+    material_class: Optional[str] = None
+    height_scale: float = 10.0
+
+    def channels(self, r: int) -> int:
+        return int(min(self.channel_max, max(8, self.channel_base // r)))
+
+    @property
+    def n_up(self) -> int:
+        return int(round(math.log2(self.res // self.start_res)))
+
+    @property
+    def n_down(self) -> int:
+        return int(round(math.log2(self.res // self.enc_bottom)))
+
+    @property
+    def total_stride(self) -> int:
+        """Shift equivariance holds exactly for shifts that are multiples of this many output pixels."""
+        return self.res // self.enc_bottom if self.conditional else self.res
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GeneratorConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    def validate(self) -> "GeneratorConfig":
+        for name in ("res", "start_res", "enc_bottom"):
+            v = getattr(self, name)
+            if v < 1 or v & (v - 1):
+                raise ValueError(f"{name} must be a power of two, got {v}")
+        if not self.start_res < self.res:
+            raise ValueError(f"start_res ({self.start_res}) must be smaller than res ({self.res})")
+        if self.conditional and self.enc_bottom > self.start_res:
+            raise ValueError(f"enc_bottom ({self.enc_bottom}) must not exceed start_res ({self.start_res})")
+        if self.out_channels not in (5, 6):
+            raise ValueError(f"out_channels must be 5 or 6, got {self.out_channels}")
+        return self
+
+
+class MappingNetwork(nn.Module):
+    """z (B, z_dim) -> w (B, w_dim); PixelNorm + MLP with lr multiplier 0.01."""
+
+    def __init__(self, z_dim: int, w_dim: int, layers: int, lr_mul: float = 0.01):
+        super().__init__()
+        mods = [PixelNorm()]
+        for i in range(layers):
+            mods.append(EqualLinear(z_dim if i == 0 else w_dim, w_dim, lr_mul=lr_mul, activation=True))
+        self.net = nn.Sequential(*mods)
+
+    def forward(self, z):
+        return self.net(z)
+
+
+class PatternEncoder(nn.Module):
+    """CollageGAN-like encoder: pattern (B, 1, H, W) in [0, 1] -> start features (B, C0, S, S).
+
+    1x1 conv, ``n_down`` residual stride-2 blocks (periodic), then a small U-Net up path from the bottom
+    back to the start size, concatenating the encoder feature of each size.
+    """
+
+    def __init__(self, cfg: GeneratorConfig, in_ch: int = 1):
+        super().__init__()
+        self.cfg = cfg
+        r = cfg.res
+        self.from_pat = CircConv2d(in_ch, cfg.channels(r), 1)
+        self.down = nn.ModuleList()
+        for _ in range(cfg.n_down):
+            self.down.append(ResDown(cfg.channels(r), cfg.channels(r // 2)))
+            r //= 2
+        self.up = nn.ModuleList()
+        self.fuse = nn.ModuleList()
+        while r < cfg.start_res:
+            self.up.append(CircConv2d(cfg.channels(r), cfg.channels(2 * r), 3))
+            self.fuse.append(CircConv2d(2 * cfg.channels(2 * r), cfg.channels(2 * r), 3))
+            r *= 2
+        self.out = CircConv2d(cfg.channels(cfg.start_res), cfg.channels(cfg.start_res), 3)
+
+    def forward(self, pattern: torch.Tensor) -> torch.Tensor:
+        feats = []
+        x = self.from_pat(pattern * 2.0 - 1.0)
+        for blk in self.down:
+            feats.append(x)
+            x = blk(x)
+        # feats[-k] has size bottom * 2**k
+        for k, (up, fuse) in enumerate(zip(self.up, self.fuse), start=1):
+            x = up(upsample2x(x))
+            x = fuse(torch.cat([x, feats[-k]], dim=1))
+        return self.out(x)
+
+
+class TileGenerator(nn.Module):
+    """Tileable StyleGAN2 generator producing SVBRDF maps in [0, 1].
+
+    Args:
+        cfg: a :class:`GeneratorConfig` (or keyword arguments for one).
+
+    Attributes:
+        num_ws: number of w vectors consumed by :meth:`synthesis`.
+        w_avg: (w_dim,) running mean of mapped w (buffer).
+    """
+
+    def __init__(self, cfg: GeneratorConfig | None = None, **kw):
+        super().__init__()
+        cfg = dataclasses.replace(cfg, **kw) if cfg is not None else GeneratorConfig(**kw)
+        self.cfg = cfg.validate()
+        self.z_dim, self.w_dim = cfg.z_dim, cfg.w_dim
+        self.mapping = MappingNetwork(cfg.z_dim, cfg.w_dim, cfg.map_layers)
+        self.register_buffer("w_avg", torch.zeros(cfg.w_dim))
+        c0 = cfg.channels(cfg.start_res)
+        if cfg.conditional:
+            self.encoder = PatternEncoder(cfg)
+        else:
+            self.const = nn.Parameter(torch.randn(1, c0, cfg.start_res, cfg.start_res))
+            if cfg.spatial_latent > 0:
+                self.latent_proj = CircConv2d(cfg.spatial_latent, c0, 1, activation=False)
+        self.convs = nn.ModuleList()
+        self.to_maps = nn.ModuleList()
+        r = cfg.start_res
+        for _ in range(cfg.n_up):
+            cin, cout = cfg.channels(r), cfg.channels(2 * r)
+            self.convs.append(StyledConv(cin, cout, cfg.w_dim, upsample=True))
+            self.convs.append(StyledConv(cout, cout, cfg.w_dim))
+            self.to_maps.append(ToMaps(cout, cfg.out_channels, cfg.w_dim))
+            r *= 2
+        self.num_ws = 2 * cfg.n_up + 1
+        self.w_avg_beta = 0.995
+        self.out_gain = 0.4  # keeps tanh out of saturation at initialisation (pre-activation std ~1)
+        # tanh range slightly beyond [0, 1], then clamped: exact 0/1 values (binary metallic masks, clipped
+        # albedo) are reachable at finite pre-activations instead of only asymptotically
+        self.out_range = 0.55
+
+    # -- latent side --------------------------------------------------------------------------
+    def mapping_forward(self, z: torch.Tensor, truncation: float = 1.0, update_w_avg: bool | None = None):
+        """Map z (B, z_dim) to ws (B, num_ws, w_dim), with truncation toward ``w_avg``.
+
+        In training mode (or with ``update_w_avg=True``) the running ``w_avg`` is updated.
+        """
+        if z.ndim != 2 or z.shape[1] != self.z_dim:
+            raise ValueError(f"z must have shape (B, {self.z_dim}), got {tuple(z.shape)}")
+        w = self.mapping(z)
+        if update_w_avg if update_w_avg is not None else self.training:
+            with torch.no_grad():
+                self.w_avg.copy_(w.detach().mean(0).lerp(self.w_avg, self.w_avg_beta))
+        if truncation != 1.0:
+            w = self.w_avg.lerp(w, truncation)
+        return w.unsqueeze(1).repeat(1, self.num_ws, 1)
+
+    def mean_w(self, n: int = 4096, seed: int = 0) -> torch.Tensor:
+        """(w_dim,) mean of mapped w over ``n`` random z (a fresh estimate, independent of ``w_avg``)."""
+        g = torch.Generator().manual_seed(seed)
+        z = torch.randn(n, self.z_dim, generator=g).to(self.w_avg.device)
+        with torch.no_grad():
+            return self.mapping(z).mean(0)
+
+    # -- spatial side -------------------------------------------------------------------------
+    def _stride(self) -> int:
+        return 2 ** self.cfg.n_up
+
+    def check_size(self, size: int | Sequence[int]) -> tuple[int, int]:
+        """Validate an output size (int or (H, W)); it must be a multiple of the total stride."""
+        h, w = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
+        m = self.cfg.total_stride if self.cfg.conditional else self.cfg.res
+        if h % m or w % m or h <= 0 or w <= 0:
+            raise ValueError(f"output size {h}x{w} must be a positive multiple of {m} for this model "
+                             f"(trained at {self.cfg.res}); pass e.g. --size {max(m, (h // m) * m)}")
+        return h, w
+
+    def noise_shapes(self, size: int | Sequence[int]) -> list[tuple[int, int, int]]:
+        """(C, h, w) of each noise entry for an output of ``size``: [spatial latent,] then one per conv."""
+        h, w = self.check_size(size)
+        s = self._stride()
+        shapes = []
+        if not self.cfg.conditional and self.cfg.spatial_latent > 0:
+            shapes.append((self.cfg.spatial_latent, h // s, w // s))
+        for i in range(self.cfg.n_up):
+            f = s // 2 ** (i + 1)
+            shapes += [(1, h // f, w // f)] * 2
+        return shapes
+
+    def make_noise(self, batch: int, size: int | Sequence[int] | None = None,
+                   generator: torch.Generator | None = None) -> list[torch.Tensor]:
+        """Fresh N(0, 1) noise inputs for an output of ``size`` (default: the training resolution).
+
+        Returns:
+            List of tensors (B, C, h, w): for unconditional models with a spatial latent the first entry is
+            the (B, L, S, S) latent field, followed by one (B, 1, r, r) map per synthesis conv.
+        """
+        size = self.cfg.res if size is None else size
+        dev = self.w_avg.device
+        return [torch.randn(batch, *shp, generator=generator).to(dev) for shp in self.noise_shapes(size)]
+
+    def shift_noise(self, noise: list[torch.Tensor], dy: float, dx: float, size) -> list[torch.Tensor]:
+        """Translate every noise entry consistently with an output shift of (dy, dx) output pixels.
+
+        Entry of height h is shifted by ``dy * h / H`` (integer part rolled, fraction bilinear, periodic).
+        """
+        h, w = self.check_size(size)
+        return [shift_periodic(n, dy * n.shape[-2] / h, dx * n.shape[-1] / w) for n in noise]
+
+    def start_grid(self, pattern: torch.Tensor | None, batch: int, size, noise0=None) -> torch.Tensor:
+        cfg = self.cfg
+        if cfg.conditional:
+            if pattern is None:
+                raise ValueError("this generator is conditional: pass a pattern (B, 1, H, W) in [0, 1]")
+            return self.encoder(pattern)
+        h, w = self.check_size(size)
+        ky, kx = h // cfg.res, w // cfg.res
+        x = self.const.repeat(batch, 1, ky, kx)
+        if cfg.spatial_latent > 0:
+            x = x + self.latent_proj(noise0)
+        return x
+
+    def synthesis(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,
+                  noise: list[torch.Tensor] | None = None, size: int | Sequence[int] | None = None,
+                  ) -> torch.Tensor:
+        """Generate maps from style vectors.
+
+        Args:
+            ws: (B, num_ws, w_dim) or (B, w_dim) (broadcast to all layers).
+            pattern: (B, 1, H, W) in [0, 1] (conditional models; H, W multiples of ``cfg.total_stride``).
+            noise: list from :meth:`make_noise` of matching size, or None for fresh random noise.
+            size: output size for unconditional models (default ``cfg.res``; multiples of ``cfg.res``).
+                Ignored for conditional models (the pattern defines the size).
+
+        Returns:
+            (B, C, H, W) maps in [0, 1]: albedo RGB (linear), height, roughness(, metallic).
+        """
+        if ws.ndim == 2:
+            ws = ws.unsqueeze(1).repeat(1, self.num_ws, 1)
+        if ws.ndim != 3 or ws.shape[1] != self.num_ws or ws.shape[2] != self.w_dim:
+            raise ValueError(f"ws must have shape (B, {self.num_ws}, {self.w_dim}), got {tuple(ws.shape)}")
+        b = ws.shape[0]
+        if self.cfg.conditional:
+            if pattern is None:
+                raise ValueError("this generator is conditional: pass a pattern (B, 1, H, W) in [0, 1]")
+            if pattern.ndim != 4 or pattern.shape[1] != 1:
+                raise ValueError(f"pattern must have shape (B, 1, H, W), got {tuple(pattern.shape)}")
+            if pattern.shape[0] != b:
+                if pattern.shape[0] == 1:
+                    pattern = pattern.expand(b, -1, -1, -1)
+                else:
+                    raise ValueError(f"pattern batch {pattern.shape[0]} does not match ws batch {b}")
+            size = tuple(pattern.shape[-2:])
+        size = self.check_size(self.cfg.res if size is None else size)
+        if noise is None:
+            noise = self.make_noise(b, size)
+        expected = self.noise_shapes(size)
+        if len(noise) != len(expected):
+            raise ValueError(f"expected {len(expected)} noise entries for size {size}, got {len(noise)}")
+        noise = [n.expand(b, -1, -1, -1) if n.shape[0] == 1 and b > 1 else n for n in noise]
+        k = 0
+        n0 = None
+        if not self.cfg.conditional and self.cfg.spatial_latent > 0:
+            n0, k = noise[0], 1
+        x = self.start_grid(pattern, b, size, n0)
+        skip = None
+        for i, tm in enumerate(self.to_maps):
+            x = self.convs[2 * i](x, ws[:, 2 * i], noise[k + 2 * i])
+            x = self.convs[2 * i + 1](x, ws[:, 2 * i + 1], noise[k + 2 * i + 1])
+            skip = tm(x, ws[:, 2 * i + 2], skip)
+        return (torch.tanh(skip * self.out_gain) * self.out_range + 0.5).clamp(0.0, 1.0)
+
+    def forward(self, z: torch.Tensor, pattern: torch.Tensor | None = None, noise=None, size=None,
+                truncation: float = 1.0) -> torch.Tensor:
+        """z (B, z_dim) [+ pattern] -> maps (B, C, H, W) in [0, 1]; see :meth:`synthesis`."""
+        return self.synthesis(self.mapping_forward(z, truncation), pattern, noise, size)
+
+    def to_material(self, x: torch.Tensor, **meta):
+        """Wrap generator output (B, 5|6, H, W) in [0, 1] as a :class:`~tilegen_mi.maps.material.Material`
+        with this model's class and height scale."""
+        from ..maps.material import Material
+
+        return Material.from_channels(x, height_scale=float(self.cfg.height_scale),
+                                      material_class=self.cfg.material_class, meta=dict(meta))
