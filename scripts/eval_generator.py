@@ -24,7 +24,9 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
     - ``mapstats``: per-channel mean, std, 5/50/95 % quantiles, mean gradient magnitude and a 6-bin radial
       power spectrum of every map.
   Features are standardised with the reference set's mean and std (std floored at 5 % of the median
-  std so that near-constant features cannot dominate). ``kid_*_floor`` is procedural vs
+  std so that near-constant features cannot dominate) and clipped to +-10, so that a single feature far
+  outside the data's range (e.g. contrast-normalised filter energies of an almost black image) cannot
+  dominate the cubic kernel. ``kid_*_floor`` is procedural vs
   procedural (two disjoint seed sets): the value a perfect generator would reach at this sample size.
 * ``big`` (tile): a 1024² material from a 16x16-tiled held-out pattern, with a seam check: the mean
   |difference| across the wrap-around seam and across every 64-px internal boundary divided by the mean
@@ -57,6 +59,7 @@ from tilegen_mi.maps.color import tonemap  # noqa: E402
 from tilegen_mi.nets import load_generator  # noqa: E402
 
 HELD_OUT = 10 ** 6
+CLIP = 10.0  # standardised features are clipped to +-CLIP before KID
 SHARED_PATTERNS = ROOT.parent / "shared" / "data" / "photos" / "patterns"
 
 
@@ -186,7 +189,7 @@ def mapstats_features(maps: torch.Tensor) -> torch.Tensor:
 def standardise(ref: torch.Tensor, *xs: torch.Tensor):
     mu, sd = ref.mean(0), ref.std(0)
     sd = sd.clamp_min(0.05 * float(sd.median()) + 1e-8)  # near-constant features must not dominate
-    return [(x - mu) / sd for x in (ref,) + xs]
+    return [((x - mu) / sd).clamp(-CLIP, CLIP) for x in (ref,) + xs]
 
 
 def seam_ratios(x: torch.Tensor, period: int) -> dict:

@@ -171,3 +171,13 @@ def test_export_and_generate_cli(tmp_path, monkeypatch):
     assert main(["generate", "tile", "--seeds", "3", "--size", "32", "--out", str(tmp_path / "g2"), "--no-tiled"]) == 0
     again = load_material(tmp_path / "g2" / "tile_seed0003")
     assert torch.allclose(again.albedo, mat.albedo, atol=1e-3)
+
+
+def test_matching_aware_discriminator_term():
+    """With mismatch_weight > 0, D also scores real maps paired with another item's pattern."""
+    opts = _opts("leather", mismatch_weight=1.0)
+    tr = T.Trainer(dict(opts), _stand_in_bank(opts))
+    stats = tr.step()
+    assert "D_mismatch" in stats and math.isfinite(stats["D_mismatch"])
+    opts = _opts("stone", mismatch_weight=1.0)  # unconditional: no pattern, no term
+    assert "D_mismatch" not in T.Trainer(dict(opts), _stand_in_bank(opts)).step()

@@ -33,13 +33,13 @@ DEFAULTS = dict(
     res=64, batch=8, kimg=200.0, minutes=None, lr=0.002, r1_gamma=None, r1_every=16, shift_weight=1.0,
     shift_every=4, ema_kimg=2.5, ema_rampup=0.05, cache_size=2048, seed=0, snap_min=5.0, log_every=20,
     channel_base=1024, channel_max=128, z_dim=128, w_dim=128, map_layers=4, start_res=None,
-    enc_bottom=4, spatial_latent=8, threads=1, sample_count=6, device="auto",
+    enc_bottom=4, spatial_latent=8, threads=1, sample_count=6, device="auto", mismatch_weight=0.0,
 )
 # options that may be changed when resuming (schedule only; everything else comes from options.json)
 RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "device")
 # loss weights may also be changed on resume; the run then follows the new recipe from that iteration on
 # (recorded in options.json and in stats.jsonl's "recipe" lines)
-RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr")
+RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight")
 CLASS_HEIGHT_SCALE = {"tile": 10.0, "leather": 5.0, "stone": 10.0, "metal": 5.0}
 
 
@@ -59,6 +59,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, help="Adam learning rate for G and D (default 0.002)")
     p.add_argument("--r1-gamma", type=float, help="R1 weight (default 0.0002 * res^2 / batch)")
     p.add_argument("--shift-weight", type=float, help="L_shift weight per iteration (default 1)")
+    p.add_argument("--mismatch-weight", type=float,
+                   help="conditional models: weight of a D loss term scoring real maps paired with another "
+                        "item's pattern as fake (matching-aware D; default 0 = off)")
     p.add_argument("--cache-size", type=int, help="number of training items held in memory (default 2048)")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument("--snap-min", type=float, help="minutes between checkpoints/sample sheets (default 5)")
@@ -354,6 +357,12 @@ class Trainer:
         logits_r = D(r_maps, r_pat)
         loss_d = F.softplus(logits_f).mean() + F.softplus(-logits_r).mean()
         stats["loss_D"] = float(loss_d.detach())
+        if o["conditional"] and o.get("mismatch_weight", 0) > 0 and b > 1:
+            # matching-aware D: real maps with another item's pattern are fake
+            logits_m = D(r_maps.detach(), torch.roll(r_pat, 1, dims=0).detach())
+            loss_m = F.softplus(logits_m).mean()
+            loss_d = loss_d + o["mismatch_weight"] * loss_m
+            stats["D_mismatch"] = float(logits_m.detach().mean())
         stats["D_real"], stats["D_fake"] = float(logits_r.detach().mean()), float(logits_f.detach().mean())
         if do_r1:
             inputs = [r_maps] + ([r_pat] if r_pat is not None else [])
