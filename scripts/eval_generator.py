@@ -30,7 +30,10 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   procedural (two disjoint seed sets): the value a perfect generator would reach at this sample size.
 * ``big`` (tile): a 1024² material from a 16x16-tiled held-out pattern, with a seam check: the mean
   |difference| across the wrap-around seam and across every 64-px internal boundary divided by the mean
-  interior neighbour difference (1.0 = no seam), and the exact-periodicity error of a 2x2-tiled output.
+  interior neighbour difference, next to the same ratios of the procedural material drawn for that
+  pattern (``data_*``: procedural layouts put grout on the tile border, so the layout itself raises the
+  ratio) and the ratio after rolling by half a tile (``shifted_view_seam_ratio``: the wrap seam then lies
+  inside brick faces; 1.0 = no seam); plus the exact-periodicity error of a 2x2-tiled output.
 
 Usage::
 
@@ -315,6 +318,13 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         x, z, noise = gen_maps(G, 4242, p)
         tb = time.time() - t1
         sr = seam_ratios(x, res)
+        # the same statistics of the procedural material drawn for this pattern: procedural layouts put
+        # grout on the tile border, so a ratio above 1 can come from the layout itself, not from a seam
+        ref = seam_ratios(ref_maps[:1].repeat(1, 1, k, k), res)
+        sr["data_wrap_seam_ratio"] = ref["wrap_seam_ratio"]
+        sr["data_block_boundary_ratio"] = ref["block_boundary_ratio"]
+        xs = torch.roll(x, (res // 2, res // 2), (2, 3))  # the layout's border moved into the tile interior
+        sr["shifted_view_seam_ratio"] = seam_ratios(xs, res)["wrap_seam_ratio"]
         with torch.no_grad():
             x2 = G(z, p.repeat(1, 1, 2, 2), noise=[n.repeat(1, 1, 2, 2) for n in noise])
         sr["periodicity_maxabs_2x2"] = float(f"{float((x2 - x.repeat(1, 1, 2, 2)).abs().max()):.3g}")
