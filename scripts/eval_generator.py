@@ -32,8 +32,8 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   |difference| across the wrap-around seam and across every 64-px internal boundary divided by the mean
   interior neighbour difference, next to the same ratios of the procedural material drawn for that
   pattern (``data_*``: procedural layouts put grout on the tile border, so the layout itself raises the
-  ratio) and the ratio after rolling by half a tile (``shifted_view_seam_ratio``: the wrap seam then lies
-  inside brick faces; 1.0 = no seam); plus the exact-periodicity error of a 2x2-tiled output.
+  ratio); ``seam_excess`` = generated / data ratio (<= 1: no seam beyond what the layout implies); plus
+  the exact-periodicity error of a 2x2-tiled output (0 = exactly periodic).
 
 Usage::
 
@@ -323,8 +323,7 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         ref = seam_ratios(ref_maps[:1].repeat(1, 1, k, k), res)
         sr["data_wrap_seam_ratio"] = ref["wrap_seam_ratio"]
         sr["data_block_boundary_ratio"] = ref["block_boundary_ratio"]
-        xs = torch.roll(x, (res // 2, res // 2), (2, 3))  # the layout's border moved into the tile interior
-        sr["shifted_view_seam_ratio"] = seam_ratios(xs, res)["wrap_seam_ratio"]
+        sr["seam_excess"] = round(sr["wrap_seam_ratio"] / ref["wrap_seam_ratio"], 4)
         with torch.no_grad():
             x2 = G(z, p.repeat(1, 1, 2, 2), noise=[n.repeat(1, 1, 2, 2) for n in noise])
         sr["periodicity_maxabs_2x2"] = float(f"{float((x2 - x.repeat(1, 1, 2, 2)).abs().max()):.3g}")
@@ -350,9 +349,11 @@ def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: 
     cls = G.cfg.material_class or name
     res = G.cfg.res
     _, pats = heldout_items(cls, res, n_rows, HELD_OUT + 7)
+    if pats is None:  # unconditional: as many independent samples as a conditional sheet has rows
+        n_rows, n_z = n_rows * n_z, 1
     rows = []
     for r in range(n_rows):
-        for j in range(n_z if pats is not None else 1):
+        for j in range(n_z):
             if pats is not None:
                 x = gen_maps(G, 300 + 10 * r + j, pats[r:r + 1])[0]
                 pat = pats[r:r + 1]
@@ -364,8 +365,6 @@ def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: 
             tiled = tonemap(render_flash(mat.tile(2)))
             cols.append(F.interpolate(tiled, size=(res, res), mode="area"))
             rows.append(torch.cat([F.pad(c[0], (2, 2, 2, 2), value=1.0) for c in cols], 2))
-    if pats is None:  # unconditional: more samples instead of z groups
-        pass
     img = torch.cat(rows, 1).clamp(0, 1)
     img = F.interpolate(img[None], scale_factor=scale, mode="nearest")[0]
     arr = (img.permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
