@@ -8,8 +8,10 @@ capture folder under ``--out`` (report.html etc.; these contain the photo, so ke
 repository) and is checked for:
 
 * finishing (no error, finite maps);
-* exact tileability: the seam score of ``../shared/tools/seam.py`` (independent of this package; about 1.2
-  or less for an exact tile) on the captured albedo, height and roughness PNGs, and the package's own
+* exact tileability: :func:`~tilegen_mi.capture.optimize.periodicity_error` (the generator fed 2x2-tiled
+  inputs must reproduce the 2x2-tiled maps; ``tileable`` = error < 1e-4), plus the seam score of
+  ``../shared/tools/seam.py`` (independent of this package; about 1.2 or less for an exact tile) on the
+  captured albedo, height and roughness PNGs, and the package's own
   :func:`~tilegen_mi.capture.optimize.seam_ratio`;
 * the style distance of the final render to the photo.
 
@@ -133,7 +135,8 @@ def main(argv=None) -> int:
                    style_distance=res.final["style_distance"], final=res.final, height_scale=res.height_scale,
                    light_scale=res.light_scale, seam_tool=ext,
                    seam_ratio={k: round(seam_ratio(v), 3) for k, v in maps.items()},
-                   tileable=all(v <= 1.2 for v in ext.values()) if ext else None, folder=str(out),
+                   periodicity_error=res.final.get("periodicity_error"),
+                   tileable=bool(res.final.get("periodicity_error", 1.0) < 1e-4), folder=str(out),
                    events=res.events)
         rows.append(row)
         if args.sheets and sheets.get(cls, 0) < args.sheet_count:
@@ -156,6 +159,8 @@ def main(argv=None) -> int:
         done = [r for r in rs if r.get("finished")]
         summary[cls] = {"captures": len(rs), "finished": len(done),
                         "tileable": sum(1 for r in done if r.get("tileable")),
+                        "max_periodicity_error": max((r["periodicity_error"] for r in done
+                                                      if r.get("periodicity_error") is not None), default=None),
                         "style_distance_mean": (sum(r["style_distance"] for r in done) / len(done)) if done else None,
                         "max_seam_tool": max((max(r["seam_tool"].values()) for r in done if r.get("seam_tool")),
                                              default=None)}

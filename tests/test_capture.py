@@ -76,7 +76,9 @@ def test_short_gan_capture_lowers_loss_mitsuba(mi, tile_G, tile_target):
     assert res.latent["ws"].shape == (1, tile_G.num_ws, tile_G.w_dim)
     assert res.height_scale > 0 and res.light_scale > 0
     res.material.validate()
-    # the generator is periodic: the wrap-around seam looks like any interior neighbour pair
+    # exactly tileable: the generator fed 2x2-tiled inputs reproduces the 2x2-tiled maps
+    assert res.final["periodicity_error"] < 1e-5
+    assert opt.periodicity_error(tile_G, res.latent, res.pattern) == pytest.approx(res.final["periodicity_error"])
     assert opt.seam_ratio(res.material.albedo) < 1.6
 
 

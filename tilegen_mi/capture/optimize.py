@@ -150,7 +150,8 @@ class CaptureResult:
         pattern: the (1, 1, M, M) pattern used, or None.
         history: one dict per step (``step``, ``total``, ``style``, ``l1``, ``shifted``, ``height_scale``,
             ``light_scale``, ``lr``, ``seconds``).
-        final: losses of the final unshifted render (``total``, ``style``, ``l1``).
+        final: losses of the final unshifted render (``total``, ``style``, ``l1``, ``style_distance``) and,
+            for the GAN method, ``periodicity_error`` (see :func:`periodicity_error`; ~1e-6 = exact tile).
         timings: seconds (``setup``, ``init``, ``optimise``, ``per_step``, ``final``).
         options: the :class:`CaptureOptions` used (with the resolved init).
         latent: ``{"ws": (1, num_ws, w_dim), "noise": [...]}`` for the GAN method, else None.
@@ -222,6 +223,31 @@ def seam_ratio(x: torch.Tensor) -> float:
     seam = torch.cat([(x[..., :, 0] - x[..., :, -1]).abs().flatten(), (x[..., 0, :] - x[..., -1, :]).abs().flatten()])
     inner = torch.cat([(x[..., :, 1:] - x[..., :, :-1]).abs().flatten(), (x[..., 1:, :] - x[..., :-1, :]).abs().flatten()])
     return float(seam.mean() / inner.mean().clamp_min(1e-12))
+
+
+def periodicity_error(G, latent: dict, pattern: Optional[torch.Tensor] = None) -> float:
+    """Exact tileability check of a GAN capture: max |G(2x2-tiled inputs) - tile_2x2(G(inputs))|.
+
+    The generator is built from wrap-around operations, so feeding it the pattern and noise maps tiled
+    2 x 2 must give the captured maps tiled 2 x 2 (up to float rounding) exactly when the maps are
+    periodic; a seam anywhere would make the two differ.
+
+    Args:
+        G: the generator used for the capture.
+        latent: ``CaptureResult.latent`` (``ws`` and ``noise``).
+        pattern: the (1, 1, M, M) pattern of a conditional capture.
+
+    Returns:
+        The maximum absolute difference over all map channels (about 1e-6 for an exact tile).
+    """
+    ws, noise = latent["ws"], latent["noise"]
+    with torch.no_grad():
+        m = noise[-1].shape[-1]
+        x = G.synthesis(ws, pattern, noise, size=m)
+        tiled_in = [n.repeat(1, 1, 2, 2) for n in noise]
+        pat2 = None if pattern is None else pattern.repeat(1, 1, 2, 2)
+        x2 = G.synthesis(ws, pat2, tiled_in, size=2 * m)
+    return float((x2 - x.repeat(1, 1, 2, 2)).abs().max())
 
 
 def _window(mat: Material, n: int) -> Material:
@@ -512,6 +538,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     latent = None
     if G is not None:
         latent = {"ws": params.ws.detach().clone(), "noise": [t.detach().clone() for t in params.noise]}
+        final["periodicity_error"] = periodicity_error(G, latent, pattern)
     t_end = time.perf_counter()
     timings = {"setup": t_setup - t_start, "init": t_init - t_setup, "optimise": t_opt - t_init,
                "per_step": (sum(step_times) / len(step_times)) if step_times else 0.0,
@@ -597,4 +624,4 @@ def load_inputs(photo_path, cls: str, pattern_path=None, size: int = 256, method
 
 
 __all__ = ["capture", "CaptureOptions", "CaptureResult", "CaptureDiverged", "load_inputs", "embed_neutral",
-           "initial_height_scale", "seam_ratio", "make_renderer", "METHODS", "INITS", "CLASS_INIT"]
+           "initial_height_scale", "seam_ratio", "periodicity_error", "make_renderer", "METHODS", "INITS", "CLASS_INIT"]

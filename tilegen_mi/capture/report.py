@@ -221,6 +221,8 @@ def report_html(record: dict, files: dict[str, str]) -> str:
         ("height scale (normal intensity)", f"{record.get('height_scale', float('nan')):.4g}"),
         ("light scale", f"{record.get('light_scale', float('nan')):.4g}"),
         ("material size / capture size", f"{record.get('material_size')} / {record.get('capture_size')}"),
+        ("periodicity error (GAN: max |G(tiled inputs) - tiled maps|)",
+         f"{fin['periodicity_error']:.2g}" if fin.get("periodicity_error") is not None else "-"),
         ("seam ratio (about 1 = tileable)", ", ".join(f"{k} {v:.2f}" for k, v in record.get("seam_ratio", {}).items())),
         ("time (total / per step)", f"{tim.get('total', 0):.1f} s / {tim.get('per_step', 0):.3f} s"),
     ]
