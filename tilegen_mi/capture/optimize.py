@@ -180,7 +180,7 @@ class CaptureResult:
 
 
 # ------------------------------------------------------------------------------------------------
-# helpers
+# utilities
 # ------------------------------------------------------------------------------------------------
 def initial_height_scale(cls: str, material_res: int, generator=None) -> float:
     """Initial normal intensity for a capture at ``material_res`` pixels per tile.
