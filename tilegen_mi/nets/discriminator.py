@@ -14,11 +14,11 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 
-from .ops import CircConv2d, EqualLinear, MinibatchStd, ResDown
+from .ops import CircConv2d, ConfigDict, EqualLinear, MinibatchStd, ResDown
 
 
 @dataclass
-class DiscriminatorConfig:
+class DiscriminatorConfig(ConfigDict):
     """Attributes: res (input size), in_channels (maps + pattern), channel_base/max as in the generator,
     mbstd_group (minibatch-stddev group size)."""
 
@@ -31,13 +31,6 @@ class DiscriminatorConfig:
     def channels(self, r: int) -> int:
         return int(min(self.channel_max, max(8, self.channel_base // r)))
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "DiscriminatorConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
 
 
 class TileDiscriminator(nn.Module):

@@ -36,12 +36,12 @@ from typing import Optional, Sequence
 import torch
 import torch.nn as nn
 
-from .ops import (CircConv2d, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps, shift_periodic,
+from .ops import (CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps, shift_periodic,
                   upsample2x)
 
 
 @dataclass
-class GeneratorConfig:
+class GeneratorConfig(ConfigDict):
     """Architecture hyper-parameters (stored verbatim in checkpoint metadata).
 
     Attributes:
@@ -88,13 +88,6 @@ class GeneratorConfig:
         """Shift equivariance holds exactly for shifts that are multiples of this many output pixels."""
         return self.res // self.enc_bottom if self.conditional else self.res
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "GeneratorConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
 
     def validate(self) -> "GeneratorConfig":
         for name in ("res", "start_res", "enc_bottom"):

@@ -12,6 +12,7 @@ All tensors are (B, C, H, W) float; H and W must be even wherever a downsampling
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
@@ -263,3 +264,15 @@ class MinibatchStd(nn.Module):
         y = (y - y.mean(dim=0)).square().mean(dim=0).add(1e-8).sqrt()  # (B/g, C, H, W)
         y = y.mean(dim=(1, 2, 3)).reshape(-1, 1, 1, 1).repeat(g, 1, h, w)
         return torch.cat([x, y], dim=1)
+
+
+class ConfigDict:
+    """Mixin for network config dataclasses: JSON-friendly ``to_dict`` / ``from_dict`` (unknown keys ignored)."""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
