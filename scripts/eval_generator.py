@@ -11,8 +11,10 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
 * ``crease_corr`` (leather): Pearson correlation of generated height with the crease pattern, next to the
   same correlation measured on the procedural training data (the reference value).
 * ``l_shift``: mean |roll(G(p, z, n), r) - G(roll(p, r), z, shift(n, r))| over random integer shifts r
-  (not restricted to multiples of the stride), noise shifted consistently (bilinear at low resolution).
-  ``l_shift_stride`` is the same at multiples of the total stride (architecturally ~0).
+  (not restricted to multiples of the stride), noise shifted consistently, for the generator as shipped
+  (phase-aligned: exact by construction, float rounding only) and, as ``l_shift_network_only``, for its
+  network without phase alignment (what the shift loss alone achieves; low-resolution noise shifted
+  bilinearly). ``l_shift_stride_maxabs`` is the max error at multiples of the total stride (architecturally 0).
 * ``diversity``: mean pairwise L1 between maps generated from different z with the pattern fixed
   (unconditional: different z and noise), also per map; ``diversity_data`` is the procedural data's mean
   pairwise L1 across different materials (patterns differ there, so it is an upper reference).
@@ -44,6 +46,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import math
@@ -78,6 +81,40 @@ def gen_maps(G, z_seed: int, pattern=None, size=None, noise_seed=None):
     noise = [torch.randn(b, *s, generator=gn) for s in G.noise_shapes(size)]
     with torch.no_grad():
         return G(z, pattern, noise=noise, size=size), z, noise
+
+
+@contextlib.contextmanager
+def phase_alignment(G, on: bool):
+    """Temporarily switch a conditional generator's phase alignment (to measure the network alone)."""
+    old = G.cfg.phase_align
+    G.cfg.phase_align = on
+    try:
+        yield G
+    finally:
+        G.cfg.phase_align = old
+
+
+def shift_errors(G, pats: torch.Tensor, seed: int) -> dict:
+    """L_shift = mean |roll(G(p, z, n), r) - G(roll(p, r), z, shift(n, r))| over random integer shifts r
+    (one per pattern), and the max abs error at random multiples of the total stride."""
+    res = pats.shape[-1]
+    g = torch.Generator().manual_seed(seed + 99)
+    errs, errs_s = [], []
+    s = G.cfg.total_stride
+    for i in range(pats.shape[0]):
+        p = pats[i:i + 1]
+        x, z, noise = gen_maps(G, 1000 + i, p)
+        dy, dx = (int(v) for v in torch.randint(1, res, (2,), generator=g))
+        with torch.no_grad():
+            y = G(z, torch.roll(p, (dy, dx), (2, 3)), noise=G.shift_noise(noise, dy, dx, res))
+        errs.append(float((torch.roll(x, (dy, dx), (2, 3)) - y).abs().mean()))
+        ky, kx = s * int(torch.randint(1, res // s, (1,), generator=g)), s * int(
+            torch.randint(0, res // s, (1,), generator=g))
+        with torch.no_grad():
+            y = G(z, torch.roll(p, (ky, kx), (2, 3)), noise=G.shift_noise(noise, ky, kx, res))
+        errs_s.append(float((torch.roll(x, (ky, kx), (2, 3)) - y).abs().max()))
+    return {"l_shift": float(f"{sum(errs) / len(errs):.3g}"), "l_shift_max": float(f"{max(errs):.3g}"),
+            "l_shift_stride_maxabs": float(f"{max(errs_s):.3g}")}
 
 
 def heldout_items(cls: str, res: int, n: int, base: int = HELD_OUT):
@@ -279,24 +316,14 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
             result["crease_corr"] = round(sum(pearson(gen[i, 3], pats[i, 0]) for i in range(n_pat)) / n_pat, 4)
             result["crease_corr_data"] = round(
                 sum(pearson(ref_maps[i, 3], pats[i, 0]) for i in range(n_pat)) / n_pat, 4)
-        # L_shift at arbitrary integer shifts and at multiples of the stride
-        g = torch.Generator().manual_seed(seed + 99)
-        errs, errs_s = [], []
-        s = cfg.total_stride
-        for i in range(n_pat):
-            p = pats[i:i + 1]
-            x, z, noise = gen_maps(G, 1000 + i, p)
-            dy, dx = (int(v) for v in torch.randint(1, res, (2,), generator=g))
-            with torch.no_grad():
-                y = G(z, torch.roll(p, (dy, dx), (2, 3)), noise=G.shift_noise(noise, dy, dx, res))
-            errs.append(float((torch.roll(x, (dy, dx), (2, 3)) - y).abs().mean()))
-            ky, kx = s * int(torch.randint(1, res // s, (1,), generator=g)), s * int(
-                torch.randint(0, res // s, (1,), generator=g))
-            with torch.no_grad():
-                y = G(z, torch.roll(p, (ky, kx), (2, 3)), noise=G.shift_noise(noise, ky, kx, res))
-            errs_s.append(float((torch.roll(x, (ky, kx), (2, 3)) - y).abs().max()))
-        result["l_shift"] = round(sum(errs) / len(errs), 5)
-        result["l_shift_stride_maxabs"] = float(f"{max(errs_s):.3g}")
+        # L_shift at arbitrary integer shifts and at multiples of the stride, for the generator as shipped
+        # and for its network alone (phase alignment off)
+        result.update(shift_errors(G, pats[:n_pat], seed))
+        if G.phase_aligned:
+            with phase_alignment(G, False):
+                core = shift_errors(G, pats[:n_pat], seed)
+            result["l_shift_network_only"] = core["l_shift"]
+            result["l_shift_network_only_stride_maxabs"] = core["l_shift_stride_maxabs"]
         # diversity across z with the pattern fixed
         groups = []
         for i in range(min(n_pat, 8)):

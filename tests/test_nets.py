@@ -111,30 +111,88 @@ def test_seam_statistics_match_interior(G_cond):
     assert row_d.min() * 0.5 <= seam_r <= row_d.max() * 1.5
 
 
+@pytest.fixture(scope="module")
+def G_core():
+    """The conditional network without phase alignment (equivariant to multiples of the stride only)."""
+    torch.manual_seed(0)
+    return _with_noise_weights(TileGenerator(GeneratorConfig(conditional=True, phase_align=False, **SMALL))).eval()
+
+
+@pytest.mark.parametrize("which", ["G_cond", "G_core"])
 @pytest.mark.parametrize("shift", [(8, 0), (0, 16), (24, 8)])
-def test_shift_equivariance_multiples_of_stride(G_cond, shift):
+def test_shift_equivariance_multiples_of_stride(request, which, shift):
     """G(roll(p, s), shift(noise, s)) == roll(G(p, noise), s) for s multiple of the total stride."""
-    stride = G_cond.cfg.total_stride
+    G = request.getfixturevalue(which)
+    stride = G.cfg.total_stride
     assert stride == 8
     dy, dx = shift
     p = _brick_pattern(32)
     z = torch.randn(2, 16)
-    noise = G_cond.make_noise(2, 32)
+    noise = G.make_noise(2, 32)
     with torch.no_grad():
-        x = G_cond(z, p, noise=noise)
-        y = G_cond(z, torch.roll(p, (dy, dx), (2, 3)), noise=G_cond.shift_noise(noise, dy, dx, 32))
+        x = G(z, p, noise=noise)
+        y = G(z, torch.roll(p, (dy, dx), (2, 3)), noise=G.shift_noise(noise, dy, dx, 32))
     assert torch.allclose(y, torch.roll(x, (dy, dx), (2, 3)), atol=1e-5)
 
 
-def test_non_multiple_shift_is_not_trivially_equivariant(G_cond):
-    """An untrained net is not equivariant at odd shifts: the test above is not vacuous."""
+def test_network_alone_is_not_equivariant_at_odd_shifts(G_core):
+    """Without phase alignment an (untrained) net is not equivariant at odd shifts, so the exactness of the
+    aligned generator below is the alignment's doing and the test is not vacuous."""
+    p = _brick_pattern(32)
+    z = torch.randn(1, 16)
+    noise = G_core.make_noise(1, 32)
+    with torch.no_grad():
+        x = G_core(z, p, noise=noise)
+        y = G_core(z, torch.roll(p, (3, 5), (2, 3)), noise=G_core.shift_noise(noise, 3, 5, 32))
+    assert (y - torch.roll(x, (3, 5), (2, 3))).abs().mean() > 1e-3
+
+
+def test_pattern_phase_is_shift_covariant(G_cond):
+    """phase(roll(p, r)) == phase(p) + r (mod stride) for random grey and binary patterns."""
+    g = torch.Generator().manual_seed(3)
+    s = G_cond.cfg.total_stride
+    pats = torch.cat([torch.rand(4, 1, 32, 32, generator=g),
+                      (torch.rand(4, 1, 32, 32, generator=g) > 0.5).float(), _brick_pattern(32)])
+    base = G_cond.pattern_phase(pats)
+    assert base.shape == (9, 2) and base.dtype == torch.int64
+    assert int(base.min()) >= 0 and int(base.max()) < s
+    for _ in range(6):
+        dy, dx = (int(v) for v in torch.randint(0, 32, (2,), generator=g))
+        moved = G_cond.pattern_phase(torch.roll(pats, (dy, dx), (2, 3)))
+        assert torch.equal(moved, (base + torch.tensor([dy, dx])) % s)
+
+
+def test_phase_aligned_generator_is_equivariant_to_every_integer_shift(G_cond):
+    """L_shift == 0 at arbitrary integer shifts (not only multiples of the stride), batch of patterns."""
+    assert G_cond.phase_aligned
+    g = torch.Generator().manual_seed(5)
+    p = torch.cat([_brick_pattern(32), _brick_pattern(32, rows=2, cols=4), torch.rand(1, 1, 32, 32, generator=g)])
+    z = torch.randn(3, 16, generator=g)
+    noise = G_cond.make_noise(3, 32, generator=g)
+    assert all(n.shape[-2:] == (32, 32) for n in noise)  # full-resolution noise fields
+    with torch.no_grad():
+        x = G_cond(z, p, noise=noise)
+        for _ in range(5):
+            dy, dx = (int(v) for v in torch.randint(1, 32, (2,), generator=g))
+            y = G_cond(z, torch.roll(p, (dy, dx), (2, 3)), noise=G_cond.shift_noise(noise, dy, dx, 32))
+            assert torch.allclose(y, torch.roll(x, (dy, dx), (2, 3)), atol=1e-5), (dy, dx)
+
+
+def test_fixed_phase_argument(G_cond):
+    """An explicit phase equal to the computed one gives the same output; another phase a different one."""
     p = _brick_pattern(32)
     z = torch.randn(1, 16)
     noise = G_cond.make_noise(1, 32)
+    ph = G_cond.pattern_phase(p)
+    ws = G_cond.mapping_forward(z)
     with torch.no_grad():
-        x = G_cond(z, p, noise=noise)
-        y = G_cond(z, torch.roll(p, (3, 5), (2, 3)), noise=G_cond.shift_noise(noise, 3, 5, 32))
-    assert (y - torch.roll(x, (3, 5), (2, 3))).abs().mean() > 1e-3
+        a = G_cond.synthesis(ws, p, noise)
+        b = G_cond.synthesis(ws, p, noise, phase=ph)
+        c = G_cond.synthesis(ws, p, noise, phase=(ph + 3) % 8)
+    assert torch.equal(a, b)
+    assert (a - c).abs().mean() > 1e-4
+    with pytest.raises(ValueError, match="phase"):
+        G_cond.synthesis(ws, p, noise, phase=torch.zeros(2, 2, dtype=torch.int64).repeat(2, 1))
 
 
 def test_larger_pattern_gives_larger_output(G_cond, G_uncond):

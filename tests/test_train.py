@@ -47,6 +47,16 @@ def _run(tmp_path, name, opts, iters, resume=False):
     return T.train(dict(opts), out, resume=resume, max_iters=iters, quiet=True), out
 
 
+def test_shift_loss_trains_network_without_phase_alignment(tmp_path):
+    """With --no-phase-align the paper's L_shift term is computed and logged (finite, non-zero)."""
+    last, out = _run(tmp_path, "tile_core", dict(_opts("tile"), phase_align=False), 4)
+    lines = [json.loads(s) for s in (out / "stats.jsonl").read_text().splitlines()]
+    vals = [ln["L_shift"] for ln in lines if "L_shift" in ln]
+    assert vals and all(math.isfinite(v) and v > 0 for v in vals)
+    G, _ = load_generator(out)
+    assert not G.phase_aligned
+
+
 @pytest.mark.parametrize("cls", ["tile", "metal"])
 def test_smoke_finite_losses_and_outputs(tmp_path, cls):
     opts = _opts(cls)
@@ -57,8 +67,8 @@ def test_smoke_finite_losses_and_outputs(tmp_path, cls):
     lines = [json.loads(s) for s in (out / "stats.jsonl").read_text().splitlines()]
     assert [ln["it"] for ln in lines] == [2, 4]
     assert all(ln["img_s"] > 0 for ln in lines)
-    if cls == "tile":
-        assert any("L_shift" in ln for ln in lines) and any("r1" in ln for ln in lines)
+    if cls == "tile":  # phase-aligned: exactly equivariant, the shift loss is skipped
+        assert not any("L_shift" in ln for ln in lines) and any("r1" in ln for ln in lines)
     assert (out / "samples" / "latest.png").is_file()
     saved = json.loads((out / "options.json").read_text())
     assert saved["material_class"] == cls and saved["height_scale"] == 3.0

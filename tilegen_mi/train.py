@@ -5,7 +5,10 @@ Recipe (paper §3, StyleGAN2): non-saturating logistic loss, lazy R1 on the real
 running ``w_avg``, one random circular translation applied jointly to maps and pattern before every
 discriminator call (independently for real and fake), and, for conditional models, the shift loss
 ``L_shift = | roll(G(p, z, n), r) - G(roll(p, r), z, shift(n, r)) |_1`` (every ``shift_every`` iterations,
-r an integer shift, noise shifted consistently; lower-resolution noise is shifted bilinearly).
+r an integer shift, noise shifted consistently; lower-resolution noise is shifted bilinearly). Generators
+built with ``phase_align`` (the default for conditional models, see :mod:`tilegen_mi.nets.generator`) are
+exactly equivariant to integer shifts by construction, so their L_shift is identically zero and the term is
+skipped (it would cost two extra generator passes for a zero gradient).
 
 The training set is held in memory (``data_cache.safetensors`` in the run folder): ``--procedural``
 samples it once from :class:`tilegen_mi.data.ProceduralDataset`, ``--data DIR`` reads a ``tilegen dataset``
@@ -34,6 +37,7 @@ DEFAULTS = dict(
     shift_every=4, ema_kimg=2.5, ema_rampup=0.05, cache_size=2048, seed=0, snap_min=5.0, log_every=20,
     channel_base=1024, channel_max=128, z_dim=128, w_dim=128, map_layers=4, start_res=None,
     enc_bottom=4, spatial_latent=8, threads=1, sample_count=6, device="auto", mismatch_weight=0.0,
+    phase_align=True,
 )
 # options that may be changed when resuming (schedule only; everything else comes from options.json)
 RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "device")
@@ -62,6 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mismatch-weight", type=float,
                    help="conditional models: weight of a D loss term scoring real maps paired with another "
                         "item's pattern as fake (matching-aware D; default 0 = off)")
+    p.add_argument("--no-phase-align", dest="phase_align", action="store_const", const=False,
+                   help="conditional models: train the network without phase alignment, so equivariance to "
+                        "non-multiples of the encoder stride comes from the L_shift loss alone")
     p.add_argument("--cache-size", type=int, help="number of training items held in memory (default 2048)")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument("--snap-min", type=float, help="minutes between checkpoints/sample sheets (default 5)")
@@ -130,7 +137,8 @@ def build_models(opts: dict, height_scale: float):
         z_dim=opts["z_dim"], w_dim=opts["w_dim"], map_layers=opts["map_layers"],
         channel_base=opts["channel_base"], channel_max=opts["channel_max"],
         spatial_latent=0 if opts["conditional"] else opts["spatial_latent"],
-        material_class=opts["material_class"], height_scale=float(height_scale))
+        material_class=opts["material_class"], height_scale=float(height_scale),
+        phase_align=bool(opts.get("phase_align", True)))
     dcfg = DiscriminatorConfig(res=opts["res"], in_channels=opts["out_channels"] + int(opts["conditional"]),
                                channel_base=opts["channel_base"], channel_max=opts["channel_max"])
     return TileGenerator(gcfg), TileDiscriminator(dcfg)
@@ -382,7 +390,8 @@ class Trainer:
         f_maps, f_pat = self._joint_roll(fake, pat)
         loss_g = F.softplus(-D(f_maps, f_pat)).mean()
         stats["loss_G"] = float(loss_g.detach())
-        if o["conditional"] and o["shift_weight"] > 0 and self.it % o["shift_every"] == 0:
+        if (o["conditional"] and o["shift_weight"] > 0 and self.it % o["shift_every"] == 0
+                and not G.phase_aligned):
             l_shift = self.shift_loss(pat)
             loss_g = loss_g + l_shift * o["shift_weight"] * o["shift_every"]
             stats["L_shift"] = float(l_shift.detach())

@@ -154,7 +154,8 @@ class CaptureResult:
             for the GAN method, ``periodicity_error`` (see :func:`periodicity_error`; ~1e-6 = exact tile).
         timings: seconds (``setup``, ``init``, ``optimise``, ``per_step``, ``final``).
         options: the :class:`CaptureOptions` used (with the resolved init).
-        latent: ``{"ws": (1, num_ws, w_dim), "noise": [...]}`` for the GAN method, else None.
+        latent: ``{"ws": (1, num_ws, w_dim), "noise": [...], "phase": (1, 2) or None}`` for the GAN method,
+            else None.
         events: notices (roll-backs, clamps) in order.
     """
 
@@ -234,19 +235,19 @@ def periodicity_error(G, latent: dict, pattern: Optional[torch.Tensor] = None) -
 
     Args:
         G: the generator used for the capture.
-        latent: ``CaptureResult.latent`` (``ws`` and ``noise``).
+        latent: ``CaptureResult.latent`` (``ws``, ``noise`` and, for phase-aligned models, ``phase``).
         pattern: the (1, 1, M, M) pattern of a conditional capture.
 
     Returns:
         The maximum absolute difference over all map channels (about 1e-6 for an exact tile).
     """
-    ws, noise = latent["ws"], latent["noise"]
+    ws, noise, phase = latent["ws"], latent["noise"], latent.get("phase")
     with torch.no_grad():
         m = noise[-1].shape[-1]
-        x = G.synthesis(ws, pattern, noise, size=m)
+        x = G.synthesis(ws, pattern, noise, size=m, phase=phase)
         tiled_in = [n.repeat(1, 1, 2, 2) for n in noise]
         pat2 = None if pattern is None else pattern.repeat(1, 1, 2, 2)
-        x2 = G.synthesis(ws, pat2, tiled_in, size=2 * m)
+        x2 = G.synthesis(ws, pat2, tiled_in, size=2 * m, phase=phase)
     return float((x2 - x.repeat(1, 1, 2, 2)).abs().max())
 
 
@@ -290,12 +291,15 @@ class _GanParams:
             ws = embed_neutral(G, cls, pattern, steps=embed_steps, lr=lr, seed=seed)
         self.ws = ws.detach().clone().requires_grad_(True)
         self.noise = [n.detach().clone().requires_grad_(True) for n in G.make_noise(1, m, generator=gen)]
+        # phase-aligned generators: fix the pattern's phase once, so that optimising the noise (which breaks
+        # ties of symmetric patterns) can never switch it mid-capture
+        self.phase = G.pattern_phase(pattern, self.noise[0]) if G.phase_aligned else None
 
     def tensors(self) -> list[torch.Tensor]:
         return [self.ws, *self.noise]
 
     def maps(self) -> torch.Tensor:
-        return self.G.synthesis(self.ws, self.pattern, self.noise, size=self.m)
+        return self.G.synthesis(self.ws, self.pattern, self.noise, size=self.m, phase=self.phase)
 
 
 class _PixelParams:
@@ -537,7 +541,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     material = mat_full.replace(meta=meta)
     latent = None
     if G is not None:
-        latent = {"ws": params.ws.detach().clone(), "noise": [t.detach().clone() for t in params.noise]}
+        latent = {"ws": params.ws.detach().clone(), "noise": [t.detach().clone() for t in params.noise],
+                  "phase": params.phase}
         final["periodicity_error"] = periodicity_error(G, latent, pattern)
     t_end = time.perf_counter()
     timings = {"setup": t_setup - t_start, "init": t_init - t_setup, "optimise": t_opt - t_init,

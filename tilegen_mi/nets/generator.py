@@ -24,7 +24,12 @@ Layout (all spatial ops wrap around, see :mod:`tilegen_mi.nets.ops`):
 
 The network is fully convolutional: a pattern (or requested ``size``) k times larger gives maps k times
 larger with the same feature size in pixels. It is exactly periodic for any input size that is a multiple
-of the total stride, and shift-equivariant for shifts that are multiples of the total stride.
+of the total stride. The network is shift-equivariant for shifts that are multiples of the total stride s
+(the encoder's stride-2 steps see a shift by a non-multiple as a different sub-pixel phase). Conditional
+models close that gap with **phase alignment** (``phase_align``, in the spirit of adaptive polyphase
+sampling): a shift-covariant canonical phase in [0, s)^2 is computed from the pattern, the pattern and the
+(full-resolution) noise are rolled to phase 0, the network runs, and the maps are rolled back. Because the
+phase moves with the pattern, G(roll(p, r), roll(noise, r)) == roll(G(p, noise), r) for every integer r.
 """
 from __future__ import annotations
 
@@ -56,6 +61,10 @@ class GeneratorConfig(ConfigDict):
         spatial_latent: channels of the unconditional spatial latent field (0 disables it).
         material_class: class name written into generated materials.
         height_scale: normal intensity (slope per pixel) of generated materials.
+        phase_align: conditional models only: align the pattern to its canonical sub-stride phase before
+            the network and shift the result back (see :meth:`TileGenerator.pattern_phase`), which makes
+            the generator exactly equivariant to *every* integer shift, not only to multiples of the
+            encoder stride. Noise maps are then full-resolution fields, subsampled per layer.
     """
 
     res: int = 64
@@ -71,6 +80,7 @@ class GeneratorConfig(ConfigDict):
     spatial_latent: int = 8
     material_class: Optional[str] = None
     height_scale: float = 10.0
+    phase_align: bool = True
 
     def channels(self, r: int) -> int:
         return int(min(self.channel_max, max(8, self.channel_base // r)))
@@ -232,14 +242,18 @@ class TileGenerator(nn.Module):
         return h, w
 
     def noise_shapes(self, size: int | Sequence[int]) -> list[tuple[int, int, int]]:
-        """(C, h, w) of each noise entry for an output of ``size``: [spatial latent,] then one per conv."""
+        """(C, h, w) of each noise entry for an output of ``size``: [spatial latent,] then one per conv.
+
+        Phase-aligned models take every conv noise map at the output resolution (a layer of stride f reads
+        the field at every f-th pixel), so that an integer output shift is an exact roll of all noise.
+        """
         h, w = self.check_size(size)
         s = self._stride()
         shapes = []
         if not self.cfg.conditional and self.cfg.spatial_latent > 0:
             shapes.append((self.cfg.spatial_latent, h // s, w // s))
         for i in range(self.cfg.n_up):
-            f = s // 2 ** (i + 1)
+            f = 1 if self.phase_aligned else s // 2 ** (i + 1)
             shapes += [(1, h // f, w // f)] * 2
         return shapes
 
@@ -259,9 +273,67 @@ class TileGenerator(nn.Module):
         """Translate every noise entry consistently with an output shift of (dy, dx) output pixels.
 
         Entry of height h is shifted by ``dy * h / H`` (integer part rolled, fraction bilinear, periodic).
+        For phase-aligned models all conv noise is full-resolution, so integer shifts are exact rolls.
         """
         h, w = self.check_size(size)
         return [shift_periodic(n, dy * n.shape[-2] / h, dx * n.shape[-1] / w) for n in noise]
+
+    @property
+    def phase_aligned(self) -> bool:
+        """True for conditional models built with ``phase_align`` (exact equivariance to integer shifts)."""
+        return bool(self.cfg.conditional and self.cfg.phase_align)
+
+    def pattern_phase(self, pattern: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Canonical sub-stride phase of each pattern, covariant with circular shifts.
+
+        The pattern is filtered with a fixed pseudo-random 5x5 kernel (circularly, in float64), squared, and
+        folded onto the ``s x s`` torus of the encoder stride ``s`` (sum over all pixels with the same
+        coordinates mod ``s``); the phase is the arg-max of the folded map. Rolling a pattern by (dy, dx)
+        rolls the folded map by the same amount, so its phase moves by (dy, dx) mod s: aligning every
+        pattern to phase 0 before the encoder and rolling the maps back afterwards makes the generator
+        exactly equivariant to all integer shifts (the network itself is equivariant to multiples of s).
+
+        A pattern with a translational symmetry finer than ``s`` (a running bond whose half-brick offset is
+        not a multiple of s, a constant pattern) has several maxima. Ties (within 1e-9 relative) are broken
+        by the folded ``noise`` field when it is given (the generator passes its first full-resolution noise
+        map), which keeps the phase covariant under a joint shift of pattern and noise; without noise the
+        first maximum is taken and such patterns are exact only for multiples of s.
+
+        Args:
+            pattern: (B, 1, H, W) in [0, 1], H and W multiples of ``cfg.total_stride``.
+            noise: optional (B or 1, 1, H, W) tie-breaking field.
+
+        Returns:
+            (B, 2) int64 tensor (phase_y, phase_x) in [0, s).
+        """
+        s = self.cfg.total_stride
+        b, _, h, w = pattern.shape
+
+        def fold(x):
+            return x.reshape(x.shape[0], h // s, s, w // s, s).sum(dim=(1, 3)).reshape(x.shape[0], s * s)
+
+        with torch.no_grad():
+            g = torch.Generator().manual_seed(20240517)
+            k = torch.randn(1, 1, 5, 5, generator=g, dtype=torch.float64).to(pattern.device)
+            x = pattern.detach().to(torch.float64) * 2.0 - 1.0
+            r = torch.nn.functional.conv2d(torch.nn.functional.pad(x, (2, 2, 2, 2), mode="circular"), k)
+            score = fold(r.square())
+            if noise is not None:
+                top = score.max(dim=1, keepdim=True).values
+                tied = score >= top - 1e-9 * top.abs().clamp_min(1e-30)
+                tie_break = fold(noise.detach().to(torch.float64)[:, :1]).expand(b, -1)
+                score = torch.where(tied, tie_break, torch.full_like(tie_break, -float("inf")))
+            idx = score.argmax(dim=1)
+        return torch.stack([idx // s, idx % s], dim=1)
+
+    @staticmethod
+    def _roll_each(x: torch.Tensor, phase: torch.Tensor, sign: int) -> torch.Tensor:
+        """Roll sample i of (B, C, H, W) by ``sign * phase[i]`` (same sign convention as ``torch.roll``)."""
+        if x.shape[0] == 1 and phase.shape[0] > 1:
+            x = x.expand(phase.shape[0], -1, -1, -1)
+        rows = [torch.roll(x[i:i + 1], (sign * int(phase[i, 0]), sign * int(phase[i, 1])), dims=(2, 3))
+                for i in range(phase.shape[0])]
+        return rows[0] if len(rows) == 1 else torch.cat(rows, 0)
 
     def start_grid(self, pattern: torch.Tensor | None, batch: int, size, noise0=None) -> torch.Tensor:
         cfg = self.cfg
@@ -278,7 +350,7 @@ class TileGenerator(nn.Module):
 
     def synthesis(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,
                   noise: list[torch.Tensor] | None = None, size: int | Sequence[int] | None = None,
-                  ) -> torch.Tensor:
+                  phase: torch.Tensor | None = None) -> torch.Tensor:
         """Generate maps from style vectors.
 
         Args:
@@ -287,6 +359,9 @@ class TileGenerator(nn.Module):
             noise: list from :meth:`make_noise` of matching size, or None for fresh random noise.
             size: output size for unconditional models (default ``cfg.res``; multiples of ``cfg.res``).
                 Ignored for conditional models (the pattern defines the size).
+            phase: phase-aligned models: (B, 2) or (1, 2) integer phase to align the pattern with; default
+                :meth:`pattern_phase` of ``pattern``. Pass a fixed phase when the pattern is fixed and the
+                phase must not be recomputed (it is piecewise constant in the pattern anyway).
 
         Returns:
             (B, C, H, W) maps in [0, 1]: albedo RGB (linear), height, roughness(, metallic).
@@ -313,18 +388,38 @@ class TileGenerator(nn.Module):
         expected = self.noise_shapes(size)
         if len(noise) != len(expected):
             raise ValueError(f"expected {len(expected)} noise entries for size {size}, got {len(noise)}")
+        for n, shp in zip(noise, expected):
+            if tuple(n.shape[1:]) != shp:
+                raise ValueError(f"noise entry of shape {tuple(n.shape)} does not match (B, *{shp}) for size "
+                                 f"{size}; use make_noise(batch, size)")
         noise = [n.expand(b, -1, -1, -1) if n.shape[0] == 1 and b > 1 else n for n in noise]
         k = 0
         n0 = None
         if not self.cfg.conditional and self.cfg.spatial_latent > 0:
             n0, k = noise[0], 1
+        if self.phase_aligned:
+            if phase is None:
+                phase = self.pattern_phase(pattern, noise[k] if len(noise) > k else None)
+            phase = torch.as_tensor(phase, dtype=torch.int64).reshape(-1, 2)
+            if phase.shape[0] == 1 and b > 1:
+                phase = phase.expand(b, 2)
+            if phase.shape[0] != b:
+                raise ValueError(f"phase must have shape (B, 2) or (1, 2), got {tuple(phase.shape)}")
+            pattern = self._roll_each(pattern, phase, -1)
+            noise = [self._roll_each(n, phase, -1) for n in noise]
+            stride = self._stride()
+            noise = noise[:k] + [n[..., ::stride // 2 ** (i // 2 + 1), ::stride // 2 ** (i // 2 + 1)]
+                                 for i, n in enumerate(noise[k:])]
         x = self.start_grid(pattern, b, size, n0)
         skip = None
         for i, tm in enumerate(self.to_maps):
             x = self.convs[2 * i](x, ws[:, 2 * i], noise[k + 2 * i])
             x = self.convs[2 * i + 1](x, ws[:, 2 * i + 1], noise[k + 2 * i + 1])
             skip = tm(x, ws[:, 2 * i + 2], skip)
-        return (torch.tanh(skip * self.out_gain) * self.out_range + 0.5).clamp(0.0, 1.0)
+        out = (torch.tanh(skip * self.out_gain) * self.out_range + 0.5).clamp(0.0, 1.0)
+        if self.phase_aligned:
+            out = self._roll_each(out, phase, 1)
+        return out
 
     def forward(self, z: torch.Tensor, pattern: torch.Tensor | None = None, noise=None, size=None,
                 truncation: float = 1.0) -> torch.Tensor:
