@@ -118,6 +118,10 @@ def test_capture_argument_errors(tile_G, stone_G, tile_target):
         opt.capture(p, "stone", method="magic")
     with pytest.raises(ValueError, match="Mitsuba"):
         opt.capture(p, "stone", renderer="builtin", scene="my.xml")
+    with pytest.raises(ValueError, match="l1_weight"):
+        opt.capture(p, "stone", l1_weight=-1.0)
+    with pytest.raises(ValueError, match="extractor must be one of"):
+        opt.capture(p, "stone", extractor="vgg16")
 
 
 class _NaNRenderer:
@@ -200,7 +204,8 @@ def test_cli_capture_end_to_end(files, tmp_path, capsys):
 
     out = tmp_path / "cap"
     rc = main(["capture", str(files / "wide.png"), "--class", "stone", "--generator", str(files / "stone.safetensors"),
-               "--size", str(SIZE), "--steps", "3", "--renderer", "builtin", "--init", "random", "--out", str(out)])
+               "--size", str(SIZE), "--steps", "3", "--renderer", "builtin", "--init", "random", "--out", str(out),
+               "--l1-weight", "0.25", "--fixed-scales"])
     assert rc == 0
     err = capsys.readouterr().err
     assert "not square" in err
@@ -209,6 +214,8 @@ def test_cli_capture_end_to_end(files, tmp_path, capsys):
         assert (out / f).is_file(), f
     rec = json.loads((out / "run.json").read_text())
     assert rec["options"]["steps"] == 3 and rec["seed"] == 0 and len(rec["history"]) == 3
+    assert rec["options"]["l1_weight"] == 0.25 and rec["options"]["optimize_scales"] is False
+    assert len({h["height_scale"] for h in rec["history"]}) == 1  # fixed scales stay fixed
     assert {"total", "style", "l1", "style_distance"} <= set(rec["final"])
     assert rec["versions"]["mitsuba"] and rec["timings"]["per_step"] > 0
     html = (out / "report.html").read_text()

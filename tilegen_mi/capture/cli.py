@@ -43,9 +43,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--generator", default=None,
                    help="generator file or run folder (default: the shipped model of --class)")
     p.add_argument("--extractor", default="default",
-                   choices=("default", "vgg19", "vgg19-random", "random-multiscale", "filterbank"),
-                   help="style features (default: vgg19 with --vgg-weights / TILEGEN_VGG19_WEIGHTS, "
-                        "else the weight-free filter bank)")
+                   help="style features: default (vgg19 with --vgg-weights / TILEGEN_VGG19_WEIGHTS, else the "
+                        "weight-free default of tilegen_mi.capture.features), vgg19, or a weight-free "
+                        "extractor by name (see docs/capture.md)")
+    p.add_argument("--l1-weight", type=float, default=0.1,
+                   help="weight of the L1 term between 16x16 downsampled render and photo (default 0.1)")
+    p.add_argument("--embed-steps", type=int, default=300,
+                   help="steps of the neutral-material fit for --init embed (default 300)")
+    p.add_argument("--fixed-scales", action="store_true",
+                   help="do not optimise the height-to-normal intensity and the light scale")
     p.add_argument("--vgg-weights", default=None,
                    help="torchvision VGG19 state dict (.pth/.safetensors) for the style loss")
     p.add_argument("--no-shift", action="store_true", help="disable the random translations on odd steps")
@@ -66,7 +72,8 @@ def run(args) -> int:
     options = CaptureOptions(method=args.method, init=args.init, steps=args.steps, lr=args.lr, size=args.size,
                              scale=args.scale, renderer=args.renderer, scene=args.scene, spp=args.spp,
                              seed=args.seed, extractor=args.extractor, vgg_weights=args.vgg_weights,
-                             shift=not args.no_shift).validate()
+                             shift=not args.no_shift, l1_weight=args.l1_weight, embed_steps=args.embed_steps,
+                             optimize_scales=not args.fixed_scales).validate()
     if args.scene is not None and not os.path.isfile(args.scene):
         raise FileNotFoundError(f"--scene {args.scene}: no such scene file")
     out = os.path.abspath(args.out)

@@ -132,6 +132,14 @@ class CaptureOptions:
             raise ValueError(f"height_scale must be positive, got {self.height_scale}")
         if not self.light_scale > 0:
             raise ValueError(f"light_scale must be positive, got {self.light_scale}")
+        if not (math.isfinite(self.l1_weight) and self.l1_weight >= 0):
+            raise ValueError(f"l1_weight must be a finite number >= 0, got {self.l1_weight}")
+        if self.embed_steps < 0:
+            raise ValueError(f"embed_steps must be >= 0, got {self.embed_steps}")
+        from .features import EXTRACTORS
+
+        if self.extractor not in EXTRACTORS:
+            raise ValueError(f"extractor must be one of {EXTRACTORS}, got {self.extractor!r}")
         return self
 
     def to_dict(self) -> dict:
