@@ -82,11 +82,13 @@ def retrieval(grams: torch.Tensor, group: list[int] | None = None) -> tuple[floa
     return float(hit.float().mean()), [int(i) for i in torch.nonzero(~hit).flatten()], float(same.float().mean())
 
 
-def time_step(ex, res: int = 256, reps: int = 2) -> float:
-    """Seconds of one style-loss forward + backward at res^2 against a precomputed target."""
+def time_step(ex, res: int = 256, reps: int = 3) -> float:
+    """Seconds of one style-loss forward + backward at res^2 against a precomputed target (best of
+    ``reps`` after one untimed warm-up step)."""
     x = torch.rand(1, 3, res, res, requires_grad=True)
     with torch.no_grad():
         tg = feat.style_features(torch.rand(1, 3, res, res), ex)
+    feat.style_distance_to(x, tg, ex).sum().backward()  # warm-up: allocations, kernel selection
     best = float("inf")
     for _ in range(reps):
         t = time.perf_counter()
@@ -99,7 +101,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photos", type=Path, default=PHOTOS, help="photo folder with manifest.json")
     ap.add_argument("--res", type=int, default=256, help="photo resolution before splitting (default 256)")
-    ap.add_argument("--extractors", default="filterbank,random-multiscale,vgg19-random",
+    ap.add_argument("--extractors", default="filterbank,filterbank-v1,random-multiscale,vgg19-random",
                     help="comma-separated extractor names")
     ap.add_argument("--vgg-weights", default=None, help="torchvision VGG19 weights: also evaluate 'vgg19'")
     ap.add_argument("--threads", type=int, default=1)

@@ -61,6 +61,42 @@ def test_filterbank_is_translation_invariant_for_circular_shifts():
     assert float(d) < 1e-6 * float(feat.style_features(a, ex, (1.0,)).abs().mean())
 
 
+def test_filterbank_style_vector_layout_and_v1():
+    ex = feat.get_extractor("filterbank")
+    x = _img(6, 64, b=2)
+    fs = ex(x)
+    c = ex.channels
+    assert all(f.shape[1] == c for f in fs)
+    v = ex.style_vector(x)
+    assert v.shape == (2, len(fs) * (c * c + 2 * c))
+    # the earlier bank stays available by name and is the plain Gram vector of its feature maps
+    v1 = feat.get_extractor("filterbank-v1")
+    assert isinstance(v1, feat.FilterBank) and v1.name == "filterbank-v1" and not v1.moments
+    ref = torch.cat([g.flatten(1) for g in feat.gram_matrices(v1(x))], 1)
+    assert torch.allclose(v1.style_vector(x), ref)
+    assert torch.allclose(feat.style_features(x, v1, (1.0,)), ref)
+
+
+def test_style_features_of_a_plain_module_are_gram_entries():
+    conv = torch.nn.Conv2d(3, 4, 3, padding=1)
+    x = _img(7, 32)
+    with torch.no_grad():
+        got = feat.style_features(x, lambda t: [conv(t)], scales=(1.0,))
+        ref = feat.gram_matrices([conv(x)])[0].flatten(1)
+    assert torch.allclose(got, ref)
+
+
+def test_filterbank_moments_are_periodic_and_differentiable_with_circular_padding():
+    ex = feat.FilterBank(padding="circular").double().freeze()
+    a = _img(8, 64).double().requires_grad_(True)
+    shifted = torch.roll(a.detach(), (24, 40), dims=(2, 3))  # multiples of the pyramid's 2**3
+    with torch.no_grad():
+        va, vs = feat.style_features(a, ex, (1.0,)), feat.style_features(shifted, ex, (1.0,))
+    assert float((va - vs).abs().max()) < 1e-9 * float(va.abs().mean())
+    (g,) = torch.autograd.grad(feat.style_distance(a, _img(9, 64).double(), ex).sum(), a)
+    assert torch.isfinite(g).all() and float(g.abs().sum()) > 0
+
+
 def test_style_distance_gradient_matches_finite_differences():
     ex = feat.FilterBank().double()
     a = _img(4, 32).double().requires_grad_(True)

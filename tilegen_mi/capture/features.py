@@ -15,11 +15,15 @@ Extractors (``get_extractor(name)``):
   ReLU, evaluated on a 4-level average-pooled pyramid. Random single-layer features are known to carry
   usable second-order texture statistics.
 * ``"filterbank"`` — a hand-designed bank: luminance and chromaticity plus oriented Gabor energies
-  (4 orientations, 2 frequencies) of contrast-normalised luminance and of the colour-opponent channels,
-  on a 4-level pyramid (the default: best retrieval and the cheapest).
+  (4 orientations, 2 half-octave-spaced frequencies) of contrast-normalised luminance and of the
+  colour-opponent channels (2 frequencies), on a 4-level pyramid; its style statistics are block-weighted
+  Gram matrices plus per-channel means and standard deviations (the default: best retrieval).
+* ``"filterbank-v1"`` — the earlier bank (octave-spaced frequencies, one opponent frequency, plain Gram
+  vector).
 
 All extractors take display-encoded (gamma 2.2 / sRGB-like) RGB in [0, 1], shape (B, 3, H, W), apply the
-ImageNet mean/std normalisation and return a list of feature maps (B, C_i, H_i, W_i). They are frozen
+ImageNet mean/std normalisation and return a list of feature maps (B, C_i, H_i, W_i); their style statistics
+(``FeatureExtractor.style_vector``) are the Gram entries of those maps unless the extractor says otherwise. They are frozen
 (``requires_grad=False``, eval mode) but differentiable with respect to their input.
 """
 from __future__ import annotations
@@ -39,7 +43,7 @@ DEFAULT_EXTRACTOR = "filterbank"
 VGG19_WEIGHTS_ENV = "TILEGEN_VGG19_WEIGHTS"
 #: Image rescales at which Gram matrices are computed (the reference uses x1, x1/2, x1/4).
 DEFAULT_SCALES = (1.0, 0.5, 0.25)
-EXTRACTORS = ("default", "vgg19", "vgg19-random", "random-multiscale", "filterbank")
+EXTRACTORS = ("default", "vgg19", "vgg19-random", "random-multiscale", "filterbank", "filterbank-v1")
 
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -89,6 +93,20 @@ class FeatureExtractor(nn.Module):
 
     def _features(self, x: torch.Tensor) -> list[torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def style_vector(self, x: torch.Tensor) -> torch.Tensor:
+        """Style statistics of one image rescale: all Gram entries of every feature map, concatenated.
+
+        Subclasses may weight the entries or append further statistics; :func:`style_features`
+        concatenates this vector over the rescales.
+
+        Args:
+            x: (B, 3, H, W) display-encoded RGB in [0, 1].
+
+        Returns:
+            (B, N) statistics (N depends only on the image size through the number of feature maps).
+        """
+        return torch.cat([g.flatten(1) for g in gram_matrices(self(x))], 1)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -321,38 +339,109 @@ def _energy(r: torch.Tensor) -> torch.Tensor:
     return torch.sqrt(r[:, 0::2] ** 2 + r[:, 1::2] ** 2 + 1e-8)
 
 
+#: Gabor bands (kernel size, envelope sigma px, wavelength px) of the filter banks.
+_V1_LUM_BANDS = ((7, 1.2, 3.5), (11, 2.2, 7.0))
+_V1_OPP_BANDS = ((7, 1.2, 3.5),)
+_LUM_BANDS = ((7, 1.4, 3.5), (11, 2.0, 4.95))  # half an octave apart, narrower than v1
+_OPP_BANDS = ((7, 1.2, 3.5), (9, 2.2, 7.0))
+#: Weights of the style statistics of :class:`FilterBank` per channel group: Gram blocks
+#: (colour x colour, colour x luminance texture, luminance texture x itself, colour texture x everything),
+#: channel means and channel standard deviations. They bring each block's typical |difference| between
+#: natural-photo textures to a comparable share of the style distance, so that no block dominates.
+_STAT_WEIGHTS = {"cc": 3.0, "ct": 3.0, "tt": 2.0, "o": 1.0, "mean": 6.0, "std": 8.0}
+
+
 class FilterBank(FeatureExtractor):
     """Hand-designed texture features: colour plus oriented Gabor energies on a 4-level pyramid.
 
     Per pyramid level (2x2 average pooling between levels), on the display-encoded image:
 
     * colour (3 ch): luminance and two chromaticity coordinates r/(r+g+b), g/(r+g+b)
-      (x3). Chromaticity does not change with the flash falloff, so halves of one photo agree.
-    * luminance texture (8 ch): local energy of even/odd Gabor pairs at 4 orientations and 2 frequencies
-      (periods 3.5 and 7 px) on contrast-normalised luminance ``lum / (blur_8px(lum) + 0.02)``.
-    * colour texture (8 ch): fine Gabor energies of the two opponent channels (R-G, Y-B).
+      (x ``colour_weight``). Chromaticity does not change with the flash falloff, so halves of one photo
+      agree.
+    * luminance texture (2 x ``orientations`` ch): local energy of even/odd Gabor pairs in ``lum_bands``
+      (default: periods 3.5 and 4.95 px, half an octave apart, so with the pyramid the texture scale is
+      sampled every half octave) on contrast-normalised luminance ``lum / (blur_8px(lum) + 0.02)``.
+    * colour texture (2 x 2 x ``orientations`` ch): Gabor energies of the two opponent channels (R-G,
+      Y-B) in ``opp_bands`` (default periods 3.5 and 7 px).
 
-    Texture channels are weighted x3 relative to colour (balances their Gram entries). Padding is
-    circular, so a periodic image gives periodic features. The design was chosen by the photo-half
-    retrieval measurement (``scripts/feature_retrieval.py``).
+    Texture channels are weighted by ``texture_weight``. Padding is circular or by reflection; with
+    ``padding="circular"`` a periodic image gives periodic features.
+
+    Style statistics (:meth:`style_vector`): with ``moments=True`` (the default) every level contributes
+    its Gram matrix with fixed per-block weights (:data:`_STAT_WEIGHTS`; colour-texture blocks have
+    weight 1) plus the mean and the standard deviation of every channel (first-order statistics: the
+    exposure, white balance and texture-energy levels directly, not only through second moments). With
+    ``moments=False`` it is the plain Gram vector of the feature maps.
+
+    The defaults were chosen by the photo-half retrieval measurement (``scripts/feature_retrieval.py``);
+    ``FilterBank.v1()`` is the earlier design (octave-spaced bands, one opponent band, plain Gram vector).
+
+    Args:
+        levels: pyramid levels (a level is skipped once the image side is below 12 px).
+        texture_weight: factor of the texture channels.
+        colour_weight: factor of the chromaticity channels.
+        norm_sigma: width in px of the local mean used for contrast normalisation.
+        padding: ``"reflect"`` or ``"circular"``.
+        orientations: Gabor orientations (over 180 degrees).
+        lum_bands: (size, sigma, wavelength) of the luminance Gabor bands.
+        opp_bands: (size, sigma, wavelength) of the colour-opponent Gabor bands.
+        moments: weighted Gram blocks plus channel means/stds (True) or the plain Gram vector (False).
+        stat_scale: overall factor of the weighted statistics (keeps the distance in the range of the
+            plain Gram distance of the v1 bank, which the capture's L1 weight was set against).
     """
 
     name = "filterbank"
 
     def __init__(self, levels: int = 4, texture_weight: float = 3.0, colour_weight: float = 3.0,
-                 norm_sigma: float = 8.0, padding: str = "reflect"):
+                 norm_sigma: float = 8.0, padding: str = "reflect", orientations: int = 4,
+                 lum_bands: Sequence[tuple[int, float, float]] = _LUM_BANDS,
+                 opp_bands: Sequence[tuple[int, float, float]] = _OPP_BANDS, moments: bool = True,
+                 stat_scale: float = 0.55):
         super().__init__()
         if padding not in ("reflect", "circular"):
             raise ValueError(f"padding must be 'reflect' or 'circular', got {padding!r}")
+        if not lum_bands:
+            raise ValueError("lum_bands must name at least one Gabor band")
         self.padding = padding
         self.levels = int(levels)
         self.kt = float(texture_weight)
         self.kc = float(colour_weight)
         self.norm_sigma = float(norm_sigma)
+        self.moments = bool(moments)
+        self.stat_scale = float(stat_scale)
         opp = torch.tensor([[1.0, -1.0, 0.0], [0.5, 0.5, -1.0]])
         self.register_buffer("opp", opp.view(2, 3, 1, 1), persistent=False)
-        self.register_buffer("g_fine", _gabor_bank(7, 1.2, 3.5), persistent=False)
-        self.register_buffer("g_coarse", _gabor_bank(11, 2.2, 7.0), persistent=False)
+        self._lum = []
+        self._opp = []
+        for i, (k, sg, wl) in enumerate(lum_bands):
+            self.register_buffer(f"g_lum{i}", _gabor_bank(int(k), float(sg), float(wl), orientations),
+                                 persistent=False)
+            self._lum.append(f"g_lum{i}")
+        for i, (k, sg, wl) in enumerate(opp_bands):
+            self.register_buffer(f"g_opp{i}", _gabor_bank(int(k), float(sg), float(wl), orientations),
+                                 persistent=False)
+            self._opp.append(f"g_opp{i}")
+        n_tex = orientations * len(lum_bands)
+        n_opp = 2 * orientations * len(opp_bands)
+        c = 3 + n_tex + n_opp
+        grp = torch.zeros(c, dtype=torch.long)  # 0 colour, 1 luminance texture, 2 colour texture
+        grp[3:3 + n_tex] = 1
+        grp[3 + n_tex:] = 2
+        sw = _STAT_WEIGHTS
+        block = torch.tensor([[sw["cc"], sw["ct"], sw["o"]],
+                              [sw["ct"], sw["tt"], sw["o"]],
+                              [sw["o"], sw["o"], sw["o"]]])
+        self.register_buffer("gram_weight", block[grp][:, grp], persistent=False)  # (C, C)
+        self.channels = c
+
+    @classmethod
+    def v1(cls, padding: str = "reflect") -> "FilterBank":
+        """The earlier bank: octave-spaced bands (3.5, 7 px), one fine opponent band, plain Gram vector."""
+        fb = cls(padding=padding, orientations=4, lum_bands=_V1_LUM_BANDS, opp_bands=_V1_OPP_BANDS,
+                 moments=False)
+        fb.name = "filterbank-v1"
+        return fb
 
     def _features(self, xn):
         x = (xn * self.std + self.mean).clamp(0.0, 1.0)  # the bank works on display values
@@ -366,16 +455,43 @@ class FilterBank(FeatureExtractor):
             chrom = x[:, :2] / (x.sum(1, keepdim=True) + 0.03)
             resp = [lum, chrom * self.kc]
             ln = lum / (_local_mean(lum, self.norm_sigma, self.padding) + 0.02)
-            for bank in (self.g_fine, self.g_coarse):
+            for name in self._lum:
+                bank = getattr(self, name)
                 p = bank.shape[-1] // 2
                 resp.append(_energy(F.conv2d(_pad(ln, p, p, self.padding), bank)) * self.kt)
-            opp = F.conv2d((x - self.mean) / self.std, self.opp)
-            p = self.g_fine.shape[-1] // 2
-            r = F.conv2d(_pad(opp, p, p, self.padding), self.g_fine.repeat(2, 1, 1, 1), groups=2)
-            nb = self.g_fine.shape[0]
-            resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
+            if self._opp:
+                opp = F.conv2d((x - self.mean) / self.std, self.opp)
+                for name in self._opp:
+                    bank = getattr(self, name)
+                    p, nb = bank.shape[-1] // 2, bank.shape[0]
+                    r = F.conv2d(_pad(opp, p, p, self.padding), bank.repeat(2, 1, 1, 1), groups=2)
+                    resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
             out.append(torch.cat(resp, 1))
         return out
+
+    def style_vector(self, x: torch.Tensor) -> torch.Tensor:
+        """Weighted Gram entries plus channel means and standard deviations of every level.
+
+        Args:
+            x: (B, 3, H, W) display-encoded RGB in [0, 1].
+
+        Returns:
+            (B, N) with N = levels_used * (C^2 + 2 C), C = :attr:`channels` (plain Gram vector, levels * C^2,
+            when ``moments`` is False).
+        """
+        feats = self(x)
+        if not self.moments:
+            return torch.cat([g.flatten(1) for g in gram_matrices(feats)], 1)
+        parts = []
+        w = self.gram_weight.to(feats[0].dtype)
+        sw = _STAT_WEIGHTS
+        for f, g in zip(feats, gram_matrices(feats)):
+            b, c, h, wd = f.shape
+            m = f.reshape(b, c, h * wd)
+            mu = m.mean(2)
+            sd = torch.sqrt((m - mu.unsqueeze(2)).pow(2).mean(2) + 1e-8)
+            parts += [(g * w).flatten(1), mu * sw["mean"], sd * sw["std"]]
+        return torch.cat(parts, 1) * self.stat_scale
 
 
 # ------------------------------------------------------------------------------------------------
@@ -412,7 +528,8 @@ def get_extractor(name: str = "default", weights: str | os.PathLike | dict | Non
     if name == "vgg19" and weights is None:
         raise ValueError(f"the 'vgg19' extractor needs local weights: pass --vgg-weights FILE or set "
                          f"{VGG19_WEIGHTS_ENV} (torchvision vgg19 state dict, .pth or .safetensors); "
-                         f"weight-free choices: 'vgg19-random', 'random-multiscale', 'filterbank'")
+                         f"weight-free choices: 'vgg19-random', 'random-multiscale', 'filterbank', "
+                         f"'filterbank-v1'")
     key = (name, str(Path(weights).resolve()) if isinstance(weights, (str, os.PathLike)) else id(weights))
     if key in _CACHE:
         return _CACHE[key]
@@ -426,6 +543,8 @@ def get_extractor(name: str = "default", weights: str | os.PathLike | dict | Non
         net = VGG19Features(random_seed=0)
     elif name == "random-multiscale":
         net = RandomMultiscale()
+    elif name == "filterbank-v1":
+        net = FilterBank.v1()
     else:
         net = FilterBank()
     net.freeze()
@@ -460,7 +579,11 @@ def _rescale(img: torch.Tensor, s: float) -> torch.Tensor:
 
 
 def style_features(img: torch.Tensor, extractor: nn.Module, scales: Sequence[float] = DEFAULT_SCALES) -> torch.Tensor:
-    """All Gram entries of ``img`` at every layer and rescale, concatenated.
+    """The style vector of ``img``: the extractor's style statistics at every rescale, concatenated.
+
+    For a :class:`FeatureExtractor` the statistics of one rescale are :meth:`FeatureExtractor.style_vector`
+    (all Gram entries of its feature maps; :class:`FilterBank` weights them and adds channel means and
+    standard deviations); any other module's outputs give their Gram entries.
 
     Args:
         img: (B, 3, H, W) display-encoded [0, 1].
@@ -468,12 +591,15 @@ def style_features(img: torch.Tensor, extractor: nn.Module, scales: Sequence[flo
         scales: image rescale factors (bilinear, antialiased when shrinking).
 
     Returns:
-        (B, N) Gram vector; :func:`style_distance` is the mean absolute difference of two of these.
+        (B, N) style vector; :func:`style_distance` is the mean absolute difference of two of these.
     """
     parts = []
     for s in scales:
-        for g in gram_matrices(extractor(_rescale(img, s))):
-            parts.append(g.flatten(1))
+        x = _rescale(img, s)
+        if isinstance(extractor, FeatureExtractor):
+            parts.append(extractor.style_vector(x))
+        else:
+            parts += [g.flatten(1) for g in gram_matrices(extractor(x))]
     return torch.cat(parts, 1)
 
 
