@@ -479,9 +479,9 @@ class FilterBank(FeatureExtractor):
             (B, N) with N = levels_used * (C^2 + 2 C), C = :attr:`channels` (plain Gram vector, levels * C^2,
             when ``moments`` is False).
         """
-        feats = self(x)
         if not self.moments:
-            return torch.cat([g.flatten(1) for g in gram_matrices(feats)], 1)
+            return super().style_vector(x)
+        feats = self(x)
         parts = []
         w = self.gram_weight.to(feats[0].dtype)
         sw = _STAT_WEIGHTS
