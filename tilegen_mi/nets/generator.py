@@ -253,9 +253,13 @@ class TileGenerator(nn.Module):
         if not self.cfg.conditional and self.cfg.spatial_latent > 0:
             shapes.append((self.cfg.spatial_latent, h // s, w // s))
         for i in range(self.cfg.n_up):
-            f = 1 if self.phase_aligned else s // 2 ** (i + 1)
+            f = 1 if self.phase_aligned else self._block_stride(i)
             shapes += [(1, h // f, w // f)] * 2
         return shapes
+
+    def _block_stride(self, block: int) -> int:
+        """Output pixels per feature pixel in synthesis block ``block`` (after its upsampling)."""
+        return self._stride() // 2 ** (block + 1)
 
     def make_noise(self, batch: int, size: int | Sequence[int] | None = None,
                    generator: torch.Generator | None = None) -> list[torch.Tensor]:
@@ -407,8 +411,7 @@ class TileGenerator(nn.Module):
                 raise ValueError(f"phase must have shape (B, 2) or (1, 2), got {tuple(phase.shape)}")
             pattern = self._roll_each(pattern, phase, -1)
             noise = [self._roll_each(n, phase, -1) for n in noise]
-            stride = self._stride()
-            noise = noise[:k] + [n[..., ::stride // 2 ** (i // 2 + 1), ::stride // 2 ** (i // 2 + 1)]
+            noise = noise[:k] + [n[..., ::self._block_stride(i // 2), ::self._block_stride(i // 2)]
                                  for i, n in enumerate(noise[k:])]
         x = self.start_grid(pattern, b, size, n0)
         skip = None
