@@ -191,3 +191,23 @@ def test_matching_aware_discriminator_term():
     assert "D_mismatch" in stats and math.isfinite(stats["D_mismatch"])
     opts = _opts("stone", mismatch_weight=1.0)  # unconditional: no pattern, no term
     assert "D_mismatch" not in T.Trainer(dict(opts), _stand_in_bank(opts)).step()
+
+
+def test_folder_dataset_height_scale_follows_manifest_and_resolution(tmp_path):
+    """`--data DIR` takes the normal intensity from the dataset's manifest, rescaled to the training
+    resolution (it used to fall back to the 512² class value: 8x too steep for a 64² tile dataset)."""
+    from tilegen_mi.classes import height_scale_for
+    from tilegen_mi.data import FolderDataset
+    from tilegen_mi.cli import main as cli_main
+
+    d = tmp_path / "ds"
+    assert cli_main(["dataset", "tile", "--count", "3", "--res", "32", "--seed", "0", "--out", str(d)]) == 0
+    ds = FolderDataset(d)
+    assert ds.height_scale == pytest.approx(height_scale_for("tile", 32))
+    opts = _opts("tile", res=16, cache_size=3)
+    opts.update(data=str(d), procedural=False)
+    bank = T.build_bank(opts)
+    assert bank.maps.shape[-1] == 16
+    assert bank.height_scale == pytest.approx(height_scale_for("tile", 16))
+    with pytest.raises(ValueError, match="holds 'tile' samples"):
+        T.build_bank(dict(opts, material_class="stone", conditional=False))

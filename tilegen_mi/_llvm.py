@@ -33,6 +33,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .errors import TilegenError
+
 MIN_LLVM_MAJOR = 16
 
 INSTALL_HINT = (
@@ -61,7 +63,7 @@ _RUNTIME_LIBS = ("libunwind.so.1", "libc++abi.so.1", "libc++.so.1")
 _VERIFIED_ENV = "TILEGEN_LLVM_VERIFIED"
 
 
-class LLVMNotFoundError(RuntimeError):
+class LLVMNotFoundError(TilegenError, RuntimeError):
     """No usable libLLVM (>= 16) was found; the message says what to install."""
 
 

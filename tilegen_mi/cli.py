@@ -44,15 +44,17 @@ def main(argv=None) -> int:
     if getattr(args, "_missing", None):
         print(f"tilegen {args.command}: not available ({args._missing})", file=sys.stderr)
         return 2
-    mod = importlib.import_module(args._module)
+    from .errors import TilegenError
+
     try:
+        mod = importlib.import_module(args._module)
         return int(mod.run(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (FileNotFoundError, ValueError) as e:
+    except (TilegenError, FileNotFoundError, ValueError) as e:
         print(f"tilegen {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        return getattr(e, "exit_code", 2)
 
 
 if __name__ == "__main__":

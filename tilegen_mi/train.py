@@ -32,6 +32,8 @@ import sys
 import time
 from pathlib import Path
 
+from .classes import CLASSES, get_class
+
 DEFAULTS = dict(
     res=64, batch=8, kimg=200.0, minutes=None, lr=0.002, r1_gamma=None, r1_every=16, shift_weight=1.0,
     shift_every=4, ema_kimg=2.5, ema_rampup=0.05, cache_size=2048, seed=0, snap_min=5.0, log_every=20,
@@ -44,11 +46,10 @@ RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "de
 # loss weights may also be changed on resume; the run then follows the new recipe from that iteration on
 # (recorded in options.json and in stats.jsonl's "recipe" lines)
 RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight")
-CLASS_HEIGHT_SCALE = {"tile": 10.0, "leather": 5.0, "stone": 10.0, "metal": 5.0}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("material_class", metavar="CLASS", choices=["tile", "leather", "stone", "metal"],
+    p.add_argument("material_class", metavar="CLASS", choices=CLASSES,
                    help="material class (tile and leather are pattern-conditioned)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--data", metavar="DIR", help="a `tilegen dataset` output folder")
@@ -117,10 +118,9 @@ def resolve_options(args) -> dict:
     opts["material_class"] = args.material_class
     opts["data"] = str(args.data) if args.data else None
     opts["procedural"] = bool(args.procedural)
-    from .maps.material import CONDITIONAL_CLASSES
 
-    opts["conditional"] = args.material_class in CONDITIONAL_CLASSES
-    opts["out_channels"] = 6 if args.material_class == "metal" else 5
+    opts["conditional"] = get_class(args.material_class).conditional
+    opts["out_channels"] = get_class(args.material_class).channels
     if opts["start_res"] is None:
         opts["start_res"] = max(4, opts["res"] // (4 if opts["conditional"] else 16))
     if opts["r1_gamma"] is None:
@@ -218,6 +218,9 @@ def build_bank(opts: dict) -> MapBank:
         from .data import FolderDataset
 
         ds = FolderDataset(opts["data"])
+        if ds.cls != cls:
+            raise ValueError(f"{opts['data']} holds {ds.cls!r} samples, not {cls!r}: train `{ds.cls}` on it or "
+                             f"pass a {cls} dataset")
         n = min(n, len(ds))
         items = (ds[i] for i in range(n))
         bank = _items_to_bank(items, n, f"reading {opts['data']}", opts["conditional"])
@@ -227,18 +230,14 @@ def build_bank(opts: dict) -> MapBank:
             bank.maps = F.interpolate(bank.maps.float(), size=(res, res), mode="area").half()
             if bank.patterns is not None:
                 bank.patterns = F.interpolate(bank.patterns.float(), size=(res, res), mode="area").half()
-        bank.height_scale = getattr(ds, "height_scale", None)
+        # the intensity is per pixel: resampling the maps from ds.res to res scales it by res / ds.res
+        bank.height_scale = ds.height_scale * res / (ds.res or res)
     else:
         from .data import ProceduralDataset
 
         ds = ProceduralDataset(cls, res, n, opts["seed"], augment=True)
         bank = _items_to_bank((ds[i] for i in range(n)), n, f"sampling {cls} data", opts["conditional"])
-        try:
-            from .data import sample_material
-
-            bank.height_scale = float(sample_material(cls, 0, res=res)[0].height_scale)
-        except Exception:
-            bank.height_scale = None
+        bank.height_scale = get_class(cls).height_scale_at(res)
     exp_c = opts["out_channels"]
     if bank.maps.shape[1] != exp_c:
         raise ValueError(f"training items have {bank.maps.shape[1]} channels, class {cls} needs {exp_c}")
@@ -294,7 +293,7 @@ class Trainer:
         import torch
 
         self.opts, self.bank, self.rank, self.world = opts, bank, rank, world
-        hs = opts.get("height_scale") or bank.height_scale or CLASS_HEIGHT_SCALE[opts["material_class"]]
+        hs = opts.get("height_scale") or bank.height_scale or get_class(opts["material_class"]).height_scale_at(opts["res"])
         opts["height_scale"] = float(hs)
         import random
 

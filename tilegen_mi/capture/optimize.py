@@ -41,23 +41,16 @@ import torch
 import torch.nn.functional as F
 
 from ..maps.color import tonemap
-from ..maps.material import CLASSES, CONDITIONAL_CLASSES, Material
+from ..classes import CLASS_TABLE, CLASSES, CONDITIONAL_CLASSES, get_class
+from ..errors import CaptureDiverged
+from ..maps.material import Material
 from .features import get_extractor, style_distance_to
 from .losses import CaptureLoss
 
 METHODS = ("gan", "pixel")
 INITS = ("mean", "random", "embed")
-#: Initialisation per class in the reference projector.
-CLASS_INIT = {"tile": "mean", "leather": "random", "stone": "embed", "metal": "embed"}
-#: Initial normal intensity relative to the training intensity (reference: 20/10, 5/5, 10/10, 5/5).
-HEIGHT_INIT_RATIO = {"tile": 2.0, "leather": 1.0, "stone": 1.0, "metal": 1.0}
-#: Flat neutral material fitted by ``init="embed"``.
-EMBED_TARGET = {"albedo": 0.5, "roughness": 0.5, "metallic": None}
-EMBED_TARGET_METAL = {"albedo": 0.5, "roughness": 0.3, "metallic": 0.9}
-
-
-class CaptureDiverged(FloatingPointError):
-    """The optimisation kept producing NaN/Inf after repeated roll-backs."""
+#: Initialisation per class in the reference projector (from :data:`tilegen_mi.classes.CLASS_TABLE`).
+CLASS_INIT = {c: m.capture_init for c, m in CLASS_TABLE.items()}
 
 
 @dataclass
@@ -198,12 +191,10 @@ def initial_height_scale(cls: str, material_res: int, generator=None) -> float:
     keep their per-pixel slope statistics at any output size). Pixel method (``generator=None``): the
     class intensity at this resolution (``I_512 * res / 512``) times the same ratio.
     """
-    ratio = HEIGHT_INIT_RATIO.get(cls, 1.0)
+    mc = get_class(cls)
     if generator is not None:
-        return float(generator.cfg.height_scale) * ratio
-    from ..data import height_scale_for
-
-    return height_scale_for(cls, material_res) * ratio
+        return float(generator.cfg.height_scale) * mc.height_init_ratio
+    return mc.height_scale_at(material_res) * mc.height_init_ratio
 
 
 def resize_image(img: torch.Tensor, size: int) -> torch.Tensor:
@@ -314,7 +305,7 @@ class _PixelParams:
     """Sigmoid logits of every map (flat grey start)."""
 
     def __init__(self, cls: str, m: int, init_value: float = 0.5):
-        c = 6 if cls == "metal" else 5
+        c = get_class(cls).channels
         logit = math.log(init_value / (1 - init_value))
         self.logits = torch.full((1, c, m, m), logit, requires_grad=True)
 
@@ -345,7 +336,7 @@ def embed_neutral(G, cls: str, pattern: Optional[torch.Tensor], steps: int = 300
     if float(w0.abs().sum()) == 0.0:
         w0 = G.mean_w(n=2048, seed=seed)
     ws = w0.view(1, 1, -1).repeat(1, G.num_ws, 1).requires_grad_(True)
-    tgt = EMBED_TARGET_METAL if cls == "metal" else EMBED_TARGET
+    tgt = get_class(cls).embed_target
     opt = torch.optim.Adam([ws], lr=lr)
     for _ in range(int(steps)):
         x = G.synthesis(ws, pat, noise, size=res)

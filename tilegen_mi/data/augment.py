@@ -8,15 +8,13 @@ from __future__ import annotations
 
 import torch
 
+from ..classes import CLASS_TABLE
+
 __all__ = ["AUG_CONFIG", "augment", "rgb_to_hsv", "hsv_to_rgb", "hue_shift"]
 
-#: class -> (hue jitter half-range, power jitter range on height/roughness, rotations allowed)
-AUG_CONFIG = {
-    "tile": {"hue": 0.05, "power": (0.9, 1.1), "rotate": False},
-    "leather": {"hue": 0.1, "power": (0.8, 1.2), "rotate": True},
-    "stone": {"hue": 0.1, "power": (0.8, 1.2), "rotate": True},
-    "metal": {"hue": 0.1, "power": (0.9, 1.1), "rotate": True},
-}
+#: class -> (hue jitter half-range, power jitter range on height/roughness, rotations allowed), from
+#: :data:`tilegen_mi.classes.CLASS_TABLE`
+AUG_CONFIG = {c: m.augment for c, m in CLASS_TABLE.items()}
 
 
 def rgb_to_hsv(rgb: torch.Tensor) -> torch.Tensor:

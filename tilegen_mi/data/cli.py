@@ -15,6 +15,8 @@ import argparse
 import time
 from pathlib import Path
 
+from ..classes import get_class, height_scale_for
+
 __all__ = ["add_arguments", "run", "contact_sheet", "write_dataset"]
 
 
@@ -53,7 +55,6 @@ def contact_sheet(cls: str, maps, patterns, path, cell: int = 128) -> Path:
 
     from ..maps.material import Material
     from ..util import atomic_path
-    from .procedural import height_scale_for
 
     rows = []
     res = maps.shape[-1]
@@ -98,7 +99,6 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
     from ..util import progress, write_json
     from .augment import augment as _augment
     from .dataset import SAMPLE_SUFFIX, item_seed, write_sample
-    from .procedural import height_scale_for
     from .sampling import sample_dict, sample_generator
     from .. import __version__
 
@@ -115,7 +115,7 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
                 "generator": "tilegen_mi.data.procedural", "version": __version__,
                 "height_scale": height_scale_for(cls, res),
                 "channels": ["albedo_r", "albedo_g", "albedo_b", "height", "roughness"]
-                + (["metallic"] if cls == "metal" else []),
+                + (["metallic"] if get_class(cls).metallic else []),
                 "albedo": "linear", "format": "npz float16", "seed_rule": "item_seed(seed, index)"}
     done: list[str] = []
     seeds: list[int] = []

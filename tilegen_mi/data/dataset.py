@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from ..maps.material import CLASSES, CONDITIONAL_CLASSES
+from ..classes import CLASSES, CONDITIONAL_CLASSES, height_scale_for
 from .augment import augment as _augment
 from .sampling import sample_batch, sample_generator
 
@@ -126,6 +126,15 @@ class FolderDataset(Dataset):
             raise FileNotFoundError(f"{missing[0]} (listed in {man}) is missing; regenerate the dataset")
         self.res = int(self.manifest.get("res", 0))
         self.augment, self.seed = bool(augment), int(seed)
+
+    @property
+    def height_scale(self) -> float:
+        """Per-pixel normal intensity of the samples at their stored resolution (the manifest's value;
+        the class value at ``res`` for manifests that lack it)."""
+        hs = self.manifest.get("height_scale")
+        if isinstance(hs, (int, float)) and hs > 0:
+            return float(hs)
+        return height_scale_for(self.cls, self.res)
 
     def __len__(self) -> int:
         return len(self.files)

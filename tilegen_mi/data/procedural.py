@@ -24,22 +24,14 @@ import math
 
 import torch
 
+from ..classes import CLASS_TABLE, height_scale_for  # noqa: F401  (re-exported)
 from . import noise as N
 from .noise import choice, randint, smoothstep, uniform
 
 __all__ = ["GENERATORS", "HEIGHT_SCALE_512", "height_scale_for", "generate"]
 
 #: The paper's normal intensity per class at 512² (per-pixel slope multiplier).
-HEIGHT_SCALE_512 = {"tile": 10.0, "leather": 5.0, "stone": 10.0, "metal": 5.0}
-
-
-def height_scale_for(cls: str, res: int) -> float:
-    """Per-pixel normal intensity for ``cls`` at ``res``.
-
-    The intensity multiplies per-pixel height differences, so the same relief sampled at a lower
-    resolution needs a proportionally lower intensity: ``I(res) = I_512 * res / 512``.
-    """
-    return HEIGHT_SCALE_512[cls] * res / 512.0
+HEIGHT_SCALE_512 = {c: m.height_scale_512 for c, m in CLASS_TABLE.items()}
 
 
 def _lin(rgb) -> torch.Tensor:

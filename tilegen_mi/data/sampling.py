@@ -6,16 +6,15 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 import torch
 
-from ..maps.material import CLASSES, CONDITIONAL_CLASSES, Material
+from ..classes import CLASSES, CONDITIONAL_CLASSES, get_class, num_channels
+from ..maps.material import Material
 from .procedural import generate, height_scale_for
 
 __all__ = ["sample_material", "sample_batch", "sample_generator", "sample_dict", "num_channels"]
 
 
 def _class_index(cls: str) -> int:
-    if cls not in CLASSES:
-        raise ValueError(f"unknown material class {cls!r}; expected one of {CLASSES}")
-    return CLASSES.index(cls)
+    return CLASSES.index(get_class(cls).name)
 
 
 def sample_generator(cls: str, seed: int, stream: int = 0) -> torch.Generator:
@@ -25,12 +24,6 @@ def sample_generator(cls: str, seed: int, stream: int = 0) -> torch.Generator:
     """
     s = np.random.SeedSequence([int(seed) & 0xFFFFFFFFFFFFFFFF, _class_index(cls), int(stream)])
     return torch.Generator().manual_seed(int(s.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1)))
-
-
-def num_channels(cls: str) -> int:
-    """Number of map channels of a class: 6 for metal (albedo3, height, roughness, metallic), else 5."""
-    _class_index(cls)
-    return 6 if cls == "metal" else 5
 
 
 def sample_dict(cls: str, seed: int, res: int = 128) -> dict:

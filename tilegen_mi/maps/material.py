@@ -7,8 +7,7 @@ from typing import Optional
 import torch
 import torch.nn.functional as F
 
-CLASSES = ("tile", "leather", "stone", "metal")
-CONDITIONAL_CLASSES = ("tile", "leather")
+from ..classes import CLASSES, CONDITIONAL_CLASSES  # noqa: F401  (re-exported for callers)
 
 
 def height_to_normal(height: torch.Tensor, scale: float | torch.Tensor = 10.0, convention: str = "gl") -> torch.Tensor:
