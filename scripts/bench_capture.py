@@ -65,7 +65,7 @@ def map_stats(mat, n: int) -> dict:
 def compare(cap, gt, renderers: dict, n: int) -> dict:
     """Alignment-free comparison of a captured material with the ground truth."""
     from tilegen_mi.capture.features import get_extractor, style_distance
-    from tilegen_mi.capture.optimize import seam_ratio
+    from tilegen_mi.tiling import seam_ratio
     from tilegen_mi.capture.target import flash_falloff, highlight_leakage
     from tilegen_mi.maps.color import tonemap
 

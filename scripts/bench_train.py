@@ -25,6 +25,7 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tilegen_mi import train as T  # noqa: E402
+from tilegen_mi import periodic  # noqa: E402
 from tilegen_mi.nets import ops  # noqa: E402
 
 
@@ -84,7 +85,7 @@ def bench_ops() -> dict:
 
     xs = torch.randn(8, 32, 32, 32)
     return {
-        "circular_pad_cat_vs_F.pad": round(_time(lambda t: ops.circular_pad(t, 1), x) / _time(pad_ref, x), 3),
+        "circular_pad_cat_vs_F.pad": round(_time(lambda t: periodic.circular_pad(t, 1), x) / _time(pad_ref, x), 3),
         "upsample_interp_vs_roll_stack": round(_time(ops.upsample2x, xs) / _time(up_ref, xs), 3),
     }
 

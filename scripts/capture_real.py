@@ -12,7 +12,7 @@ repository) and is checked for:
   inputs must reproduce the 2x2-tiled maps; ``tileable`` = error < 1e-4), plus the seam score of
   ``../shared/tools/seam.py`` (independent of this package; about 1.2 or less for an exact tile) on the
   captured albedo, height and roughness PNGs, and the package's own
-  :func:`~tilegen_mi.capture.optimize.seam_ratio`;
+  :func:`~tilegen_mi.tiling.seam_ratio`;
 * the style distance of the final render to the photo.
 
 ``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
@@ -86,7 +86,8 @@ def main(argv=None) -> int:
         return 0
     from bench_capture import generator_for
 
-    from tilegen_mi.capture.optimize import CaptureOptions, capture, load_inputs, seam_ratio
+    from tilegen_mi.capture.optimize import CaptureOptions, capture, load_inputs
+    from tilegen_mi.tiling import seam_ratio
     from tilegen_mi.capture.report import contact_sheet, write_outputs
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.photo import resize

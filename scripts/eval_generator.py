@@ -232,20 +232,6 @@ def standardise(ref: torch.Tensor, *xs: torch.Tensor):
     return [((x - mu) / sd).clamp(-CLIP, CLIP) for x in (ref,) + xs]
 
 
-def seam_ratios(x: torch.Tensor, period: int) -> dict:
-    """Neighbour-difference ratios: wrap seam and internal period boundaries vs interior (1 = seamless)."""
-    dx = (x - torch.roll(x, 1, 3)).abs().mean(dim=(0, 1, 2))  # dx[j] = |x[j] - x[j-1]|, j=0 is the seam
-    dy = (x - torch.roll(x, 1, 2)).abs().mean(dim=(0, 1, 3))
-    w, h = dx.shape[0], dy.shape[0]
-    inner_x = torch.tensor([j for j in range(1, w) if j % period])
-    inner_y = torch.tensor([i for i in range(1, h) if i % period])
-    interior = float(torch.cat([dx[inner_x], dy[inner_y]]).mean())
-    seam = float(torch.stack([dx[0], dy[0]]).mean())
-    bounds = float(torch.cat([dx[period::period], dy[period::period]]).mean())
-    return {"wrap_seam_ratio": round(seam / interior, 4), "block_boundary_ratio": round(bounds / interior, 4),
-            "interior_mean_abs_diff": round(interior, 5)}
-
-
 # ------------------------------------------------------------------------------------------------
 # evaluation of one model
 # ------------------------------------------------------------------------------------------------
@@ -344,10 +330,10 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         t1 = time.time()
         x, z, noise = gen_maps(G, 4242, p)
         tb = time.time() - t1
-        sr = seam_ratios(x, res)
+        sr = block_seam_ratios(x, res)
         # the same statistics of the procedural material drawn for this pattern: procedural layouts put
         # grout on the tile border, so a ratio above 1 can come from the layout itself, not from a seam
-        ref = seam_ratios(ref_maps[:1].repeat(1, 1, k, k), res)
+        ref = block_seam_ratios(ref_maps[:1].repeat(1, 1, k, k), res)
         sr["data_wrap_seam_ratio"] = ref["wrap_seam_ratio"]
         sr["data_block_boundary_ratio"] = ref["block_boundary_ratio"]
         sr["seam_excess"] = round(sr["wrap_seam_ratio"] / ref["wrap_seam_ratio"], 4)

@@ -5,6 +5,8 @@ import warnings
 import pytest
 import torch
 
+from tilegen_mi.tiling import seam_ratio
+
 from tilegen_mi.capture import optimize as opt
 from tilegen_mi.capture.target import flash_falloff, highlight_leakage, photo_like_target
 from tilegen_mi.maps.io import save_image
@@ -79,7 +81,7 @@ def test_short_gan_capture_lowers_loss_mitsuba(mi, tile_G, tile_target):
     # exactly tileable: the generator fed 2x2-tiled inputs reproduces the 2x2-tiled maps
     assert res.final["periodicity_error"] < 1e-5
     assert opt.periodicity_error(tile_G, res.latent, res.pattern) == pytest.approx(res.final["periodicity_error"])
-    assert opt.seam_ratio(res.material.albedo) < 1.6
+    assert seam_ratio(res.material.albedo) < 1.6
 
 
 @pytest.mark.parametrize("method", ["gan", "pixel"])

@@ -4,6 +4,8 @@ import json
 import pytest
 import torch
 
+from tilegen_mi.tiling import channel_seam_ratios
+
 from tilegen_mi.data import FolderDataset, ProceduralDataset, augment, sample_batch, sample_material
 from tilegen_mi.data.patterns import load_pattern, validate_pattern
 from tilegen_mi.maps.material import CLASSES
@@ -20,20 +22,6 @@ def batches():
 
 def _all_channels(maps, pat):
     return torch.cat([maps, pat], 1) if pat is not None else maps
-
-
-def seam_ratios(x: torch.Tensor) -> torch.Tensor:
-    """Per channel: mean |wrap-around neighbour difference| / mean |interior neighbour difference|.
-
-    Averaged over the batch and both axes; about 1 for a periodic map, much larger for a non-periodic one.
-    """
-    out = []
-    for ax in (2, 3):
-        n = x.shape[ax]
-        seam = (x.narrow(ax, 0, 1) - x.narrow(ax, n - 1, 1)).abs().mean(dim=(0, 2, 3))
-        inner = (x.narrow(ax, 1, n - 1) - x.narrow(ax, 0, n - 1)).abs().mean(dim=(0, 2, 3))
-        out.append(seam / (inner + 1e-6))
-    return torch.stack(out).amax(0)
 
 
 def roll_half_rank(x: torch.Tensor) -> torch.Tensor:
@@ -59,20 +47,20 @@ def test_seam_statistics_detect_non_periodic_maps(rng):
     # a smooth but non-periodic field (a ramp plus low-frequency noise) must fail the checks
     y = torch.linspace(0, 1, RES)
     ramp = (y[None, None, :, None] + 0.1 * y[None, None, None, :]).expand(4, 1, RES, RES)
-    assert seam_ratios(ramp).item() > 10
+    assert channel_seam_ratios(ramp).item() > 10
     assert roll_half_rank(ramp).item() > 0.95
     # and a periodic random field passes them
     from tilegen_mi.data.noise import fbm
 
     f = fbm(rng, RES, beta=1.5, batch=8)[:, None]
-    assert seam_ratios(f).item() < 1.6 and roll_half_rank(f).item() < 0.75
+    assert channel_seam_ratios(f).item() < 1.6 and roll_half_rank(f).item() < 0.75
 
 
 @pytest.mark.parametrize("cls", CLASSES)
 def test_every_map_is_periodic(batches, cls):
     maps, pat = batches[cls]
     x = _all_channels(maps, pat)
-    r = seam_ratios(x)
+    r = channel_seam_ratios(x)
     assert (r < 2.0).all(), f"{cls}: seam/interior ratio per channel {r.tolist()}"
     rk = roll_half_rank(x)
     assert (rk < 0.8).all(), f"{cls}: roll-by-half seam rank per channel {rk.tolist()}"
@@ -191,7 +179,7 @@ def test_augment_deterministic_periodic_and_joint():
     lm, lp = sample_batch("leather", [2], res=RES)
     outs = [augment("leather", lm[0], lp[0], torch.Generator().manual_seed(s)) for s in range(8)]
     x = torch.stack([torch.cat(o, 0) for o in outs])
-    assert (seam_ratios(x) < 1.6).all()
+    assert (channel_seam_ratios(x) < 1.6).all()
 
 
 def test_datasets_and_cli_round_trip(tmp_path):

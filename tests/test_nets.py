@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from tilegen_mi.nets import GeneratorConfig, TileDiscriminator, TileGenerator, load_generator, save_generator
-from tilegen_mi.nets.ops import shift_periodic, upsample2x
+from tilegen_mi.nets.ops import upsample2x
+from tilegen_mi.periodic import shift_periodic
 
 SMALL = dict(res=32, start_res=8, enc_bottom=4, z_dim=16, w_dim=16, map_layers=2, channel_base=256,
              channel_max=32)

@@ -6,9 +6,11 @@ import sys
 import pytest
 import torch
 
+from tilegen_mi.tiling import seam_score
+
 from tilegen_mi.maps.material import Material, height_to_normal
 from tilegen_mi.render import FlashRenderer, get_renderer, render_flash
-from tilegen_mi.render.crosscheck import (gradient_check, image_check, periodic_field, seam_check, seam_score,
+from tilegen_mi.render.crosscheck import (gradient_check, image_check, periodic_field, seam_check,
                                           smooth_test_material)
 
 torch.set_num_threads(1)

@@ -37,6 +37,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..periodic import pad2d
+
 #: The weight-free extractor used when no VGG19 weights are configured (chosen by measurement).
 DEFAULT_EXTRACTOR = "filterbank"
 #: Environment variable naming a local torchvision-layout VGG19 state dict (.pth or .safetensors).
@@ -289,28 +291,6 @@ def _gabor_bank(size: int, sigma: float, wavelength: float, orientations: int = 
     return torch.stack(ks)[:, None].float()
 
 
-def _circ_pad(x: torch.Tensor, ph: int, pw: int) -> torch.Tensor:
-    """Circular padding by (ph, pw) that also works when the pad exceeds the image (wraps repeatedly)."""
-    h, w = x.shape[-2:]
-    if ph <= h and pw <= w:
-        return F.pad(x, (pw, pw, ph, ph), mode="circular")
-    ky, kx = -(-ph // h) * 2 + 1, -(-pw // w) * 2 + 1
-    big = x.repeat(1, 1, ky, kx)
-    oy, ox = (ky // 2) * h - ph, (kx // 2) * w - pw
-    return big[..., oy:oy + h + 2 * ph, ox:ox + w + 2 * pw]
-
-
-def _pad(x: torch.Tensor, ph: int, pw: int, mode: str) -> torch.Tensor:
-    """Pad (B, C, H, W) by (ph, pw): ``"circular"`` (periodic, any size) or ``"reflect"`` (mirror without
-    repeating the edge; falls back to edge replication where the image is too small to mirror)."""
-    if mode == "circular":
-        return _circ_pad(x, ph, pw)
-    h, w = x.shape[-2:]
-    if ph < h and pw < w:
-        return F.pad(x, (pw, pw, ph, ph), mode="reflect")
-    return F.pad(x, (pw, pw, ph, ph), mode="replicate")
-
-
 def _gauss_blur(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.Tensor:
     """Separable Gaussian blur; ``mode`` is the boundary handling of :func:`_pad`."""
     r = max(1, int(round(3 * sigma)))
@@ -318,8 +298,8 @@ def _gauss_blur(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.
     k = torch.exp(-t ** 2 / (2 * sigma ** 2))
     k = k / k.sum()
     c = x.shape[1]
-    x = F.conv2d(_pad(x, 0, r, mode), k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
-    return F.conv2d(_pad(x, r, 0, mode), k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+    x = F.conv2d(pad2d(x, 0, r, mode), k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+    return F.conv2d(pad2d(x, r, 0, mode), k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
 
 
 def _local_mean(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.Tensor:
@@ -329,7 +309,7 @@ def _local_mean(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.
     if min(h, w) < 64 or sigma < 4 or h % 4 or w % 4:
         return _gauss_blur(x, sigma, mode)
     small = _gauss_blur(F.avg_pool2d(x, 4), sigma / 4, mode)
-    up = F.interpolate(_pad(small, 1, 1, mode), scale_factor=4, mode="bilinear",
+    up = F.interpolate(pad2d(small, 1, 1, mode), scale_factor=4, mode="bilinear",
                        align_corners=False)  # padding first: the upsampled border follows ``mode``
     return up[..., 4:4 + h, 4:4 + w]
 
@@ -458,13 +438,13 @@ class FilterBank(FeatureExtractor):
             for name in self._lum:
                 bank = getattr(self, name)
                 p = bank.shape[-1] // 2
-                resp.append(_energy(F.conv2d(_pad(ln, p, p, self.padding), bank)) * self.kt)
+                resp.append(_energy(F.conv2d(pad2d(ln, p, p, self.padding), bank)) * self.kt)
             if self._opp:
                 opp = F.conv2d((x - self.mean) / self.std, self.opp)
                 for name in self._opp:
                     bank = getattr(self, name)
                     p, nb = bank.shape[-1] // 2, bank.shape[0]
-                    r = F.conv2d(_pad(opp, p, p, self.padding), bank.repeat(2, 1, 1, 1), groups=2)
+                    r = F.conv2d(pad2d(opp, p, p, self.padding), bank.repeat(2, 1, 1, 1), groups=2)
                     resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
             out.append(torch.cat(resp, 1))
         return out

@@ -215,16 +215,6 @@ def make_renderer(options: CaptureOptions, res: int):
                         integrator=options.integrator, seed=options.seed)
 
 
-def seam_ratio(x: torch.Tensor) -> float:
-    """Tileability check of (B, C, H, W) maps: mean |jump| across the wrap-around seams divided by the
-    mean |difference| of neighbouring interior pixels. About 1 for a periodic map (the seam looks like
-    any other pixel pair); much larger when the opposite edges do not match."""
-    x = x.detach().float()
-    seam = torch.cat([(x[..., :, 0] - x[..., :, -1]).abs().flatten(), (x[..., 0, :] - x[..., -1, :]).abs().flatten()])
-    inner = torch.cat([(x[..., :, 1:] - x[..., :, :-1]).abs().flatten(), (x[..., 1:, :] - x[..., :-1, :]).abs().flatten()])
-    return float(seam.mean() / inner.mean().clamp_min(1e-12))
-
-
 def periodicity_error(G, latent: dict, pattern: Optional[torch.Tensor] = None) -> float:
     """Exact tileability check of a GAN capture: max |G(2x2-tiled inputs) - tile_2x2(G(inputs))|.
 
@@ -628,4 +618,4 @@ def load_inputs(photo_path, cls: str, pattern_path=None, size: int = 256, method
 
 
 __all__ = ["capture", "CaptureOptions", "CaptureResult", "CaptureDiverged", "load_inputs", "embed_neutral",
-           "initial_height_scale", "seam_ratio", "periodicity_error", "make_renderer", "METHODS", "INITS", "CLASS_INIT"]
+           "initial_height_scale", "periodicity_error", "make_renderer", "METHODS", "INITS", "CLASS_INIT"]

@@ -148,7 +148,7 @@ def versions() -> dict:
 def run_record(result, inputs: Optional[dict] = None, command: Optional[list] = None,
                extra: Optional[dict] = None) -> dict:
     """The ``run.json`` content of a :class:`~tilegen_mi.capture.optimize.CaptureResult`."""
-    from .optimize import seam_ratio
+    from ..tiling import seam_ratio
 
     mat = result.material
     maps = {"albedo": mat.albedo, "height": mat.height, "roughness": mat.roughness}

@@ -16,6 +16,8 @@ from functools import lru_cache
 
 import torch
 
+from ..periodic import periodic_blur
+
 __all__ = [
     "freq_grid", "spectral_noise", "fbm", "bandpass_noise", "directional_noise", "normalize01", "smoothstep",
     "worley", "draw_strokes", "polyline_segments", "pixel_coords", "wrap_delta", "rand", "randn", "uniform", "choice", "randint",
@@ -163,17 +165,6 @@ def directional_noise(g: torch.Generator, res: int, angle: float, along: float, 
         return a * (f.clamp(min=1.0) ** (-beta))
 
     return spectral_noise(g, res, amp, batch)
-
-
-def periodic_blur(x: torch.Tensor, sigma_px: float) -> torch.Tensor:
-    """Circular Gaussian blur over the last two dims (FFT; exact on the torus)."""
-    if sigma_px <= 0:
-        return x
-    res_y, res_x = x.shape[-2:]
-    fy = torch.fft.fftfreq(res_y).float()[:, None]
-    fx = torch.fft.rfftfreq(res_x).float()[None, :]
-    k = torch.exp(-2 * (math.pi * sigma_px) ** 2 * (fy * fy + fx * fx))
-    return torch.fft.irfft2(torch.fft.rfft2(x) * k, s=(res_y, res_x))
 
 
 # -- cellular noise -----------------------------------------------------------------------------------

@@ -31,13 +31,13 @@ import torch.nn.functional as F
 
 from ..util import atomic_path
 from .color import tonemap
+from .resample import RESAMPLE, center_crop, parse_size, resize  # noqa: F401
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 EXR_MAGIC = b"\x76\x2f\x31\x01"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff", ".bmp", ".webp")
 MODES = ("rgb", "gray", "rgba")
 CROPS = ("center", "none", "error")
-RESAMPLE = ("area", "bicubic", "bilinear", "nearest")
 #: Rec. 601 luma weights (what Pillow's ``convert('L')`` uses), applied in float to keep 16-bit precision.
 LUMA = (0.299, 0.587, 0.114)
 
@@ -342,50 +342,6 @@ def _to_mode(path, arr: np.ndarray, mode: str) -> np.ndarray:
     # rgba
     rgb = np.repeat(color, 3, -1) if color.shape[-1] == 1 else color
     return np.concatenate([rgb, alpha if alpha is not None else np.ones_like(rgb[..., :1])], -1)
-
-
-def _parse_size(size) -> tuple[int, int] | None:
-    if size is None:
-        return None
-    if isinstance(size, int):
-        hw = (size, size)
-    else:
-        hw = tuple(int(s) for s in size)
-        if len(hw) != 2:
-            raise ValueError(f"size must be an int or (height, width), got {size!r}")
-    if min(hw) < 1:
-        raise ValueError(f"size must be positive, got {size!r}")
-    return hw
-
-
-def resize(img: torch.Tensor, size, resample: str = "area") -> torch.Tensor:
-    """Resize (B, C, H, W) to ``size`` (int or (H, W)) with an antialiased filter.
-
-    ``'area'`` (default) averages boxes when shrinking (exact for integer factors) and uses bicubic when
-    enlarging; ``'bicubic'``/``'bilinear'`` are antialiased when shrinking; ``'nearest'`` keeps codes
-    (for masks). Bicubic results are clamped back into the input's range.
-    """
-    hw = _parse_size(size)
-    if hw is None or tuple(img.shape[-2:]) == hw:
-        return img
-    if resample not in RESAMPLE:
-        raise ValueError(f"resample must be one of {RESAMPLE}, got {resample!r}")
-    shrink = hw[0] <= img.shape[-2] and hw[1] <= img.shape[-1]
-    if resample == "nearest":
-        return F.interpolate(img, size=hw, mode="nearest-exact")
-    if resample == "area" and shrink:
-        return F.interpolate(img, size=hw, mode="area")
-    mode = "bicubic" if resample in ("area", "bicubic") else "bilinear"
-    out = F.interpolate(img, size=hw, mode=mode, align_corners=False, antialias=shrink)
-    return out.clamp(float(img.min()), float(img.max())) if mode == "bicubic" else out
-
-
-def center_crop(img: torch.Tensor) -> torch.Tensor:
-    """Largest centred square of (B, C, H, W)."""
-    h, w = img.shape[-2:]
-    s = min(h, w)
-    y, x = (h - s) // 2, (w - s) // 2
-    return img[..., y:y + s, x:x + s]
 
 
 def load_image(path: str | os.PathLike, mode: str = "rgb", size=None, crop: str = "center",

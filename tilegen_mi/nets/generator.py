@@ -41,8 +41,9 @@ from typing import Optional, Sequence
 import torch
 import torch.nn as nn
 
-from .ops import (CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps, shift_periodic,
+from .ops import (CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps,
                   upsample2x)
+from ..periodic import shift_periodic
 
 
 @dataclass

@@ -19,21 +19,14 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..periodic import circular_pad
+
 LRELU_GAIN = math.sqrt(2.0)
 
 
 # ------------------------------------------------------------------------------------------------
 # functional helpers
 # ------------------------------------------------------------------------------------------------
-def circular_pad(x: torch.Tensor, p: int) -> torch.Tensor:
-    """Pad (B, C, H, W) by ``p`` pixels on every side with wrap-around values."""
-    if p == 0:
-        return x
-    # two concatenations are cheaper (forward and backward) than F.pad(mode="circular") on CPU
-    x = torch.cat([x[:, :, -p:], x, x[:, :, :p]], dim=2)
-    return torch.cat([x[..., -p:], x, x[..., :p]], dim=3)
-
-
 def upsample2x(x: torch.Tensor) -> torch.Tensor:
     """Periodic bilinear 2x upsampling with pixel-centred sampling (no phase offset).
 
@@ -57,25 +50,6 @@ def downsample2x(x: torch.Tensor) -> torch.Tensor:
     if x.shape[-1] % 2 or x.shape[-2] % 2:
         raise ValueError(f"downsample2x needs even H and W, got {tuple(x.shape[-2:])}")
     return F.avg_pool2d(x, 2)
-
-
-def shift_periodic(x: torch.Tensor, dy: float, dx: float) -> torch.Tensor:
-    """Circularly translate (B, C, H, W) by (dy, dx) pixels; fractional parts use periodic bilinear weights.
-
-    ``shift_periodic(x, dy, dx)[..., i, j] == x[..., i - dy, j - dx]`` (the same sign as ``torch.roll``).
-    Integer shifts are exact rolls.
-    """
-    out = x
-    for dim, s in ((2, dy), (3, dx)):
-        s = float(s)
-        lo = math.floor(s)
-        frac = s - lo
-        rolled = torch.roll(out, lo, dims=dim)
-        if frac > 1e-9:
-            out = (1.0 - frac) * rolled + frac * torch.roll(out, lo + 1, dims=dim)
-        else:
-            out = rolled
-    return out
 
 
 def fused_lrelu(x: torch.Tensor, bias: torch.Tensor | None = None, slope: float = 0.2,

@@ -21,6 +21,8 @@ import time
 
 import torch
 
+from ..tiling import seam_score
+
 from ..maps.material import Material
 
 IMAGE_TOL = 0.01
@@ -127,38 +129,6 @@ def gradient_check(res: int = 64, spp: int = 16, seed: int = 0, integrator: str 
     return {"res": res, "spp": spp, "integrator": integrator, "filter": filter, "cosine": cos,
             "norm_ratio": norm_ratio, "scalar_grad_ratio": scal, "seconds_builtin": t1 - t0,
             "seconds_mitsuba": t2 - t1}
-
-
-def seam_score(img: torch.Tensor, n: int, near: int = 2, far: int = 10) -> float:
-    """Discontinuity across the internal tile boundaries of an ``n x n`` tiled image (about 1 = no seam).
-
-    A seam is a jump between two neighbouring pixel lines. Per line pair the *jump excess*
-    ``|(x[i+1] - x[i]) - ((x[i] - x[i-1]) + (x[i+2] - x[i+1])) / 2|`` (the first difference minus the
-    average of its two neighbours, which cancels smooth shading such as the flash hot spot and the light
-    falloff) is averaged over the line. The score is the excess at each tile boundary divided by the mean
-    excess of the line pairs ``near..far`` lines away on both sides; the maximum over all boundaries
-    (columns and rows) is returned. Render noise and texture detail give about 1; a seam gives several.
-
-    Args:
-        img: (B, C, H, W) image (display values recommended), H and W divisible by n.
-        n: tiles per side (>= 2).
-        near, far: distance range (in line pairs) of the local reference.
-    """
-    if n < 2:
-        raise ValueError("seam_score needs n >= 2")
-    B, C, H, W = img.shape
-    if H % n or W % n or min(H, W) // n <= 2 * far + 2:
-        raise ValueError(f"image size {(H, W)} must be divisible by n={n} with tiles wider than {2 * far + 2} px")
-    scores = []
-    for x in (img, img.transpose(2, 3)):
-        size = x.shape[-1]
-        d = x[..., 1:] - x[..., :-1]                                             # pair i = (i, i + 1)
-        e = (d[..., 1:-1] - 0.5 * (d[..., :-2] + d[..., 2:])).abs().mean(dim=(0, 1, 2))  # e[j] -> pair j + 1
-        for k in range(1, n):
-            b = k * size // n - 2                                                 # pair (k*size/n - 1, k*size/n)
-            ref = torch.cat([e[b - far:b - near + 1], e[b + near:b + far + 1]]).mean()
-            scores.append(float(e[b] / ref.clamp_min(1e-12)))
-    return max(scores)
 
 
 def seam_check(tex_res: int = 128, n: int = 2, spp: int = 64, seed: int = 0) -> dict:

@@ -1,0 +1,75 @@
+"""Operations on the torus: wrap-around padding, translation and blur of (B, C, H, W) tensors.
+
+Every function here treats its input as one period of an infinite periodic signal, so a periodic input
+gives a periodic output; they are the building blocks of the wrap-around networks, the style features and
+the procedural data.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["circular_pad", "circular_pad_any", "pad2d", "shift_periodic", "periodic_blur"]
+
+
+def circular_pad(x: torch.Tensor, p: int) -> torch.Tensor:
+    """Pad (B, C, H, W) by ``p`` pixels on every side with wrap-around values."""
+    if p == 0:
+        return x
+    # two concatenations are cheaper (forward and backward) than F.pad(mode="circular") on CPU
+    x = torch.cat([x[:, :, -p:], x, x[:, :, :p]], dim=2)
+    return torch.cat([x[..., -p:], x, x[..., :p]], dim=3)
+
+
+def circular_pad_any(x: torch.Tensor, ph: int, pw: int) -> torch.Tensor:
+    """Circular padding by (ph, pw) that also works when the pad exceeds the image (wraps repeatedly)."""
+    h, w = x.shape[-2:]
+    if ph <= h and pw <= w:
+        return F.pad(x, (pw, pw, ph, ph), mode="circular")
+    ky, kx = -(-ph // h) * 2 + 1, -(-pw // w) * 2 + 1
+    big = x.repeat(1, 1, ky, kx)
+    oy, ox = (ky // 2) * h - ph, (kx // 2) * w - pw
+    return big[..., oy:oy + h + 2 * ph, ox:ox + w + 2 * pw]
+
+
+def pad2d(x: torch.Tensor, ph: int, pw: int, mode: str) -> torch.Tensor:
+    """Pad (B, C, H, W) by (ph, pw): ``"circular"`` (periodic, any size) or ``"reflect"`` (mirror without
+    repeating the edge; falls back to edge replication where the image is too small to mirror)."""
+    if mode == "circular":
+        return circular_pad_any(x, ph, pw)
+    h, w = x.shape[-2:]
+    if ph < h and pw < w:
+        return F.pad(x, (pw, pw, ph, ph), mode="reflect")
+    return F.pad(x, (pw, pw, ph, ph), mode="replicate")
+
+
+def shift_periodic(x: torch.Tensor, dy: float, dx: float) -> torch.Tensor:
+    """Circularly translate (B, C, H, W) by (dy, dx) pixels; fractional parts use periodic bilinear weights.
+
+    ``shift_periodic(x, dy, dx)[..., i, j] == x[..., i - dy, j - dx]`` (the same sign as ``torch.roll``).
+    Integer shifts are exact rolls.
+    """
+    out = x
+    for dim, s in ((2, dy), (3, dx)):
+        s = float(s)
+        lo = math.floor(s)
+        frac = s - lo
+        rolled = torch.roll(out, lo, dims=dim)
+        if frac > 1e-9:
+            out = (1.0 - frac) * rolled + frac * torch.roll(out, lo + 1, dims=dim)
+        else:
+            out = rolled
+    return out
+
+
+def periodic_blur(x: torch.Tensor, sigma_px: float) -> torch.Tensor:
+    """Circular Gaussian blur over the last two dims (FFT; exact on the torus)."""
+    if sigma_px <= 0:
+        return x
+    res_y, res_x = x.shape[-2:]
+    fy = torch.fft.fftfreq(res_y).float()[:, None]
+    fx = torch.fft.rfftfreq(res_x).float()[None, :]
+    k = torch.exp(-2 * (math.pi * sigma_px) ** 2 * (fy * fy + fx * fx))
+    return torch.fft.irfft2(torch.fft.rfft2(x) * k, s=(res_y, res_x))

@@ -1,0 +1,84 @@
+"""Tiling checks: how much a wrap-around (or tile-boundary) seam stands out from the interior.
+
+All take (B, C, H, W) tensors in any range; about 1 means the seam looks like any other pixel pair, clearly
+more means a visible seam. The exact (algebraic) check of a generator is ``max |G(tiled) - tiled(G)|``;
+these measure what the eye sees.
+"""
+from __future__ import annotations
+
+import torch
+
+__all__ = ["seam_ratio", "channel_seam_ratios", "block_seam_ratios", "seam_score"]
+
+
+def seam_ratio(x: torch.Tensor) -> float:
+    """Tileability check of (B, C, H, W) maps: mean |jump| across the wrap-around seams divided by the
+    mean |difference| of neighbouring interior pixels. About 1 for a periodic map (the seam looks like
+    any other pixel pair); much larger when the opposite edges do not match."""
+    x = x.detach().float()
+    seam = torch.cat([(x[..., :, 0] - x[..., :, -1]).abs().flatten(), (x[..., 0, :] - x[..., -1, :]).abs().flatten()])
+    inner = torch.cat([(x[..., :, 1:] - x[..., :, :-1]).abs().flatten(), (x[..., 1:, :] - x[..., :-1, :]).abs().flatten()])
+    return float(seam.mean() / inner.mean().clamp_min(1e-12))
+
+
+
+
+
+def channel_seam_ratios(x: torch.Tensor) -> torch.Tensor:
+    """Per channel: mean |wrap-around neighbour difference| / mean |interior neighbour difference|.
+
+    Averaged over the batch and both axes; about 1 for a periodic map, much larger for a non-periodic one.
+    """
+    out = []
+    for ax in (2, 3):
+        n = x.shape[ax]
+        seam = (x.narrow(ax, 0, 1) - x.narrow(ax, n - 1, 1)).abs().mean(dim=(0, 2, 3))
+        inner = (x.narrow(ax, 1, n - 1) - x.narrow(ax, 0, n - 1)).abs().mean(dim=(0, 2, 3))
+        out.append(seam / (inner + 1e-6))
+    return torch.stack(out).amax(0)
+
+
+def block_seam_ratios(x: torch.Tensor, period: int) -> dict:
+    """Neighbour-difference ratios: wrap seam and internal period boundaries vs interior (1 = seamless)."""
+    dx = (x - torch.roll(x, 1, 3)).abs().mean(dim=(0, 1, 2))  # dx[j] = |x[j] - x[j-1]|, j=0 is the seam
+    dy = (x - torch.roll(x, 1, 2)).abs().mean(dim=(0, 1, 3))
+    w, h = dx.shape[0], dy.shape[0]
+    inner_x = torch.tensor([j for j in range(1, w) if j % period])
+    inner_y = torch.tensor([i for i in range(1, h) if i % period])
+    interior = float(torch.cat([dx[inner_x], dy[inner_y]]).mean())
+    seam = float(torch.stack([dx[0], dy[0]]).mean())
+    bounds = float(torch.cat([dx[period::period], dy[period::period]]).mean())
+    return {"wrap_seam_ratio": round(seam / interior, 4), "block_boundary_ratio": round(bounds / interior, 4),
+            "interior_mean_abs_diff": round(interior, 5)}
+
+
+def seam_score(img: torch.Tensor, n: int, near: int = 2, far: int = 10) -> float:
+    """Discontinuity across the internal tile boundaries of an ``n x n`` tiled image (about 1 = no seam).
+
+    A seam is a jump between two neighbouring pixel lines. Per line pair the *jump excess*
+    ``|(x[i+1] - x[i]) - ((x[i] - x[i-1]) + (x[i+2] - x[i+1])) / 2|`` (the first difference minus the
+    average of its two neighbours, which cancels smooth shading such as the flash hot spot and the light
+    falloff) is averaged over the line. The score is the excess at each tile boundary divided by the mean
+    excess of the line pairs ``near..far`` lines away on both sides; the maximum over all boundaries
+    (columns and rows) is returned. Render noise and texture detail give about 1; a seam gives several.
+
+    Args:
+        img: (B, C, H, W) image (display values recommended), H and W divisible by n.
+        n: tiles per side (>= 2).
+        near, far: distance range (in line pairs) of the local reference.
+    """
+    if n < 2:
+        raise ValueError("seam_score needs n >= 2")
+    B, C, H, W = img.shape
+    if H % n or W % n or min(H, W) // n <= 2 * far + 2:
+        raise ValueError(f"image size {(H, W)} must be divisible by n={n} with tiles wider than {2 * far + 2} px")
+    scores = []
+    for x in (img, img.transpose(2, 3)):
+        size = x.shape[-1]
+        d = x[..., 1:] - x[..., :-1]                                             # pair i = (i, i + 1)
+        e = (d[..., 1:-1] - 0.5 * (d[..., :-2] + d[..., 2:])).abs().mean(dim=(0, 1, 2))  # e[j] -> pair j + 1
+        for k in range(1, n):
+            b = k * size // n - 2                                                 # pair (k*size/n - 1, k*size/n)
+            ref = torch.cat([e[b - far:b - near + 1], e[b + near:b + far + 1]]).mean()
+            scores.append(float(e[b] / ref.clamp_min(1e-12)))
+    return max(scores)
