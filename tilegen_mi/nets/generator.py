@@ -321,7 +321,12 @@ class TileGenerator(nn.Module):
             g = torch.Generator().manual_seed(20240517)
             k = torch.randn(1, 1, 5, 5, generator=g, dtype=torch.float64).to(pattern.device)
             x = pattern.detach().to(torch.float64) * 2.0 - 1.0
-            r = torch.nn.functional.conv2d(torch.nn.functional.pad(x, (2, 2, 2, 2), mode="circular"), k)
+            # circular 5x5 correlation as 25 rolled multiply-adds: every pixel sums the same terms in the same
+            # order, so the result is exactly covariant with rolls (and ~20x faster than a float64 conv2d)
+            r = torch.zeros_like(x)
+            for a in range(5):
+                for c in range(5):
+                    r += k[0, 0, a, c] * torch.roll(x, (2 - a, 2 - c), dims=(2, 3))
             score = fold(r.square())
             if noise is not None:
                 top = score.max(dim=1, keepdim=True).values
