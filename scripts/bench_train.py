@@ -15,39 +15,23 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tilegen_mi import train as T  # noqa: E402
-from tilegen_mi import periodic  # noqa: E402
-from tilegen_mi.nets import ops  # noqa: E402
-
-
-def _opts(cls: str, **kw) -> dict:
-    o = dict(T.DEFAULTS)
-    o.update(kw)
-    cond = cls in ("tile", "leather")
-    o.update(material_class=cls, data=None, procedural=True, conditional=cond,
-             out_channels=6 if cls == "metal" else 5, device="cpu")
-    if o.get("start_res") is None:
-        o["start_res"] = max(4, o["res"] // (4 if cond else 16))
-    o["r1_gamma"] = 0.0002 * o["res"] ** 2 / o["batch"]
-    return o
+from tilegen_mi import periodic, training
+from tilegen_mi.nets import ops
+from tilegen_mi.training.options import default
 
 
 def bench_class(cls: str, iters: int, warmup: int, **kw) -> dict:
-    o = _opts(cls, **kw)
-    r, c = o["res"], o["out_channels"]
+    o = training.TrainingOptions.for_class(cls, procedural=True, device="cpu", **kw)
+    r, c = o.res, o.out_channels
     g = torch.Generator().manual_seed(0)
-    bank = T.MapBank(torch.rand(32, c, r, r, generator=g),
-                     torch.rand(32, 1, r, r, generator=g) if o["conditional"] else None, 1.0)
-    tr = T.Trainer(o, bank)
+    bank = training.MapBank(torch.rand(32, c, r, r, generator=g),
+                            torch.rand(32, 1, r, r, generator=g) if o.conditional else None, 1.0)
+    tr = training.Trainer(o, bank)
     for _ in range(warmup):
         tr.step()
     tr.it = 0  # so the lazy regularisers run at their usual rate within the timed window
@@ -57,8 +41,8 @@ def bench_class(cls: str, iters: int, warmup: int, **kw) -> dict:
     dt, dc = time.perf_counter() - t, time.process_time() - c0
     params_g = sum(p.numel() for p in tr.G.parameters())
     params_d = sum(p.numel() for p in tr.D.parameters())
-    return {"class": cls, "res": r, "batch": o["batch"], "img_per_s": round(iters * o["batch"] / dt, 3),
-            "img_per_cpu_s": round(iters * o["batch"] / dc, 3),
+    return {"class": cls, "res": r, "batch": o.batch, "img_per_s": round(iters * o.batch / dt, 3),
+            "img_per_cpu_s": round(iters * o.batch / dc, 3),
             "s_per_iter": round(dt / iters, 4), "G_params": params_g, "D_params": params_d}
 
 
@@ -96,8 +80,8 @@ def main(argv=None) -> int:
     ap.add_argument("--iters", type=int, default=16, help="timed iterations per class (default 16)")
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--res", type=int, default=T.DEFAULTS["res"])
-    ap.add_argument("--batch", type=int, default=T.DEFAULTS["batch"])
+    ap.add_argument("--res", type=int, default=default("res"))
+    ap.add_argument("--batch", type=int, default=default("batch"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)

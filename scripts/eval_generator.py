@@ -49,7 +49,6 @@ import argparse
 import contextlib
 import itertools
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -57,12 +56,11 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from tilegen_mi.data import item_seed, sample_material
+from tilegen_mi.maps.color import tonemap
+from tilegen_mi.nets import load_generator
 
-from tilegen_mi.data import ProceduralDataset, item_seed, sample_material  # noqa: E402
-from tilegen_mi.maps.color import tonemap  # noqa: E402
-from tilegen_mi.nets import load_generator  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 HELD_OUT = 10 ** 6
 CLIP = 10.0  # standardised features are clipped to +-CLIP before KID
@@ -351,12 +349,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
 
 def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: int = 3, scale: int = 2):
     """docs sample sheet: rows = [pattern,] albedo, height, roughness[, metallic], flash, 2x2 tiled flash."""
-    import numpy as np
-    from PIL import Image
-
-    from tilegen_mi.render import render_flash
-    from tilegen_mi.train import material_columns
-    from tilegen_mi.util import atomic_path
+    from tilegen_mi.sheets import SAMPLE_COLUMNS, flash_display, material_columns
+    from tilegen_mi.sheets import write_sheet as write_png_sheet
 
     G, meta = load_generator(model or name)
     cls = G.cfg.material_class or name
@@ -374,16 +368,11 @@ def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: 
                 x = gen_maps(G, 300 + 10 * r + j)[0]
                 pat = None
             mat = G.to_material(x)
-            cols = material_columns(mat, pat, render=True)
-            tiled = tonemap(render_flash(mat.tile(2)))
-            cols.append(F.interpolate(tiled, size=(res, res), mode="area"))
-            rows.append(torch.cat([F.pad(c[0], (2, 2, 2, 2), value=1.0) for c in cols], 2))
-    img = torch.cat(rows, 1).clamp(0, 1)
-    img = F.interpolate(img[None], scale_factor=scale, mode="nearest")[0]
-    arr = (img.permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
-    with atomic_path(path) as tmp:
-        Image.fromarray(arr).save(tmp, format="PNG", optimize=True)
-    return path
+            cols = material_columns(mat, pat, SAMPLE_COLUMNS)
+            cols.append(F.interpolate(flash_display(mat.tile(2)), size=(res, res), mode="area"))
+            rows.append(cols)
+    columns = [torch.cat(col) for col in zip(*rows)]
+    return write_png_sheet(path, columns, pad=2, scale=scale, optimize=True)
 
 
 def main(argv=None) -> int:

@@ -1,12 +1,14 @@
 """Training loop: smoke test, checkpoint round trip, bit-exact resume, option handling, CLI."""
 import argparse
+import dataclasses
 import json
 import math
 
 import pytest
 import torch
 
-from tilegen_mi import train as T
+from tilegen_mi import training as T
+from tilegen_mi.training.options import COMMAND_LINE
 from tilegen_mi.nets.checkpoint import load_generator, load_tensors
 
 TINY = dict(res=16, batch=4, cache_size=8, channel_base=64, channel_max=16, z_dim=8, w_dim=8, map_layers=1,
@@ -15,28 +17,22 @@ TINY = dict(res=16, batch=4, cache_size=8, channel_base=64, channel_max=16, z_di
 
 
 def _opts(cls="tile", **kw):
-    o = dict(T.DEFAULTS)
-    o.update(TINY)
-    o.update(kw)
-    o.update(material_class=cls, data=None, procedural=True, conditional=cls in ("tile", "leather"),
-             out_channels=6 if cls == "metal" else 5)
-    o["r1_gamma"] = 0.01
-    return o
+    return T.TrainingOptions.for_class(cls, procedural=True, **{**TINY, **kw, "r1_gamma": 0.01})
 
 
 def _stand_in_bank(opts, n=8):
     """Exactly periodic stand-in data (sinusoids with integer frequencies; stripes as the pattern)."""
     g = torch.Generator().manual_seed(0)
-    r = opts["res"]
+    r = opts.res
     yy, xx = torch.meshgrid(torch.arange(r), torch.arange(r), indexing="ij")
     maps, pats = [], []
     for i in range(n):
         f = 1 + i % 3
-        ph = torch.rand(opts["out_channels"], 1, 1, generator=g) * 6.283
+        ph = torch.rand(opts.out_channels, 1, 1, generator=g) * 6.283
         m = 0.5 + 0.4 * torch.sin(6.283 * f * (xx + yy) / r + ph)
         maps.append(m)
         pats.append(((yy // (r // 4)) % 2).float()[None])
-    return T.MapBank(torch.stack(maps), torch.stack(pats) if opts["conditional"] else None, 3.0)
+    return T.MapBank(torch.stack(maps), torch.stack(pats) if opts.conditional else None, 3.0)
 
 
 def _run(tmp_path, name, opts, iters, resume=False):
@@ -44,12 +40,12 @@ def _run(tmp_path, name, opts, iters, resume=False):
     if not (out / "data_cache.safetensors").exists():
         out.mkdir(parents=True, exist_ok=True)
         _stand_in_bank(opts).save(out / "data_cache.safetensors")
-    return T.train(dict(opts), out, resume=resume, max_iters=iters, quiet=True), out
+    return T.train(opts.copy(), out, resume=resume, max_iters=iters, quiet=True), out
 
 
 def test_shift_loss_trains_network_without_phase_alignment(tmp_path):
     """With --no-phase-align the paper's L_shift term is computed and logged (finite, non-zero)."""
-    last, out = _run(tmp_path, "tile_core", dict(_opts("tile"), phase_align=False), 4)
+    last, out = _run(tmp_path, "tile_core", _opts("tile", phase_align=False), 4)
     lines = [json.loads(s) for s in (out / "stats.jsonl").read_text().splitlines()]
     vals = [ln["L_shift"] for ln in lines if "L_shift" in ln]
     assert vals and all(math.isfinite(v) and v > 0 for v in vals)
@@ -80,7 +76,7 @@ def test_smoke_finite_losses_and_outputs(tmp_path, cls):
 def test_training_changes_weights_and_tracks_w_avg(tmp_path):
     opts = _opts("tile")
     bank = _stand_in_bank(opts)
-    tr = T.Trainer(dict(opts), bank)
+    tr = T.Trainer(opts.copy(), bank)
     before = {k: v.clone() for k, v in tr.G.state_dict().items()}
     for _ in range(3):
         tr.step()
@@ -92,15 +88,15 @@ def test_training_changes_weights_and_tracks_w_avg(tmp_path):
 
 def test_checkpoint_round_trip(tmp_path):
     opts = _opts("leather")
-    tr = T.Trainer(dict(opts), _stand_in_bank(opts))
+    tr = T.Trainer(opts.copy(), _stand_in_bank(opts))
     tr.step()
     tr.save(tmp_path)
-    tr2 = T.Trainer(dict(opts), _stand_in_bank(opts))
+    tr2 = T.Trainer(opts.copy(), _stand_in_bank(opts))
     tr2.load(tmp_path)
     for a, b in [(tr.G, tr2.G), (tr.G_ema, tr2.G_ema), (tr.D, tr2.D)]:
         sa, sb = a.state_dict(), b.state_dict()
         assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
-    assert tr2.it == 1 and tr2.nimg == opts["batch"]
+    assert tr2.it == 1 and tr2.nimg == opts.batch
     assert torch.equal(tr.gen.get_state(), tr2.gen.get_state())
     sa, sb = tr.optG.state_dict(), tr2.optG.state_dict()
     assert all(torch.equal(sa["state"][i]["exp_avg_sq"], sb["state"][i]["exp_avg_sq"]) for i in sa["state"])
@@ -128,20 +124,20 @@ def test_resume_is_bit_exact(tmp_path):
 
 
 def test_resolve_options(tmp_path):
-    ns = lambda **kw: argparse.Namespace(**{**{k: None for k in T.DEFAULTS}, "data": None, "procedural": False,
+    ns = lambda **kw: argparse.Namespace(**{**{k: None for k in COMMAND_LINE}, "data": None, "procedural": False,
                                             "resume": False, "out": str(tmp_path / "r"),
                                             "material_class": "stone", **kw})
     with pytest.raises(ValueError, match="--procedural"):
         T.resolve_options(ns())
     o = T.resolve_options(ns(procedural=True, res=32, batch=4))
-    assert o["conditional"] is False and o["start_res"] == 4 and o["out_channels"] == 5
-    assert o["r1_gamma"] == pytest.approx(0.0002 * 32 ** 2 / 4)
+    assert o.conditional is False and o.start_res == 4 and o.out_channels == 5
+    assert o.r1_gamma == pytest.approx(0.0002 * 32 ** 2 / 4)
     with pytest.raises(FileNotFoundError, match="options.json"):
         T.resolve_options(ns(resume=True))
     (tmp_path / "r").mkdir()
-    (tmp_path / "r" / "options.json").write_text(json.dumps(dict(o, kimg=1.0)))
+    (tmp_path / "r" / "options.json").write_text(json.dumps(dict(o.to_json(), kimg=1.0)))
     r = T.resolve_options(ns(resume=True, kimg=5.0, res=128))
-    assert r["kimg"] == 5.0 and r["res"] == 32  # schedule may change, architecture may not
+    assert r.kimg == 5.0 and r.res == 32  # schedule may change, architecture may not
     with pytest.raises(ValueError, match="trained for"):
         T.resolve_options(ns(resume=True, material_class="tile"))
 
@@ -186,11 +182,11 @@ def test_export_and_generate_cli(tmp_path, monkeypatch):
 def test_matching_aware_discriminator_term():
     """With mismatch_weight > 0, D also scores real maps paired with another item's pattern."""
     opts = _opts("leather", mismatch_weight=1.0)
-    tr = T.Trainer(dict(opts), _stand_in_bank(opts))
+    tr = T.Trainer(opts.copy(), _stand_in_bank(opts))
     stats = tr.step()
     assert "D_mismatch" in stats and math.isfinite(stats["D_mismatch"])
     opts = _opts("stone", mismatch_weight=1.0)  # unconditional: no pattern, no term
-    assert "D_mismatch" not in T.Trainer(dict(opts), _stand_in_bank(opts)).step()
+    assert "D_mismatch" not in T.Trainer(opts.copy(), _stand_in_bank(opts)).step()
 
 
 def test_folder_dataset_height_scale_follows_manifest_and_resolution(tmp_path):
@@ -205,9 +201,51 @@ def test_folder_dataset_height_scale_follows_manifest_and_resolution(tmp_path):
     ds = FolderDataset(d)
     assert ds.height_scale == pytest.approx(height_scale_for("tile", 32))
     opts = _opts("tile", res=16, cache_size=3)
-    opts.update(data=str(d), procedural=False)
+    opts.data, opts.procedural = str(d), False
     bank = T.build_bank(opts)
     assert bank.maps.shape[-1] == 16
     assert bank.height_scale == pytest.approx(height_scale_for("tile", 16))
     with pytest.raises(ValueError, match="holds 'tile' samples"):
-        T.build_bank(dict(opts, material_class="stone", conditional=False))
+        T.build_bank(dataclasses.replace(opts, material_class="stone", conditional=False))
+
+
+@pytest.mark.parametrize("flag,value,needle", [
+    ("--batch", "0", "--batch must be a positive integer"),
+    ("--res", "-16", "--res must be a positive integer"),
+    ("--res", "24", "--res must be a power of two"),
+    ("--res", "8", "--res must be a power of two"),
+    ("--kimg", "0", "--kimg must be a positive number"),
+    ("--cache-size", "0", "--cache-size must be a positive integer"),
+    ("--lr", "-0.1", "--lr must be a positive number"),
+    ("--threads", "0", "--threads must be at least 1"),
+])
+def test_bad_option_is_one_line_error(tmp_path, capsys, flag, value, needle):
+    from tilegen_mi.cli import main
+
+    out = tmp_path / "r"
+    assert main(["train", "stone", "--procedural", "--out", str(out), flag, value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("tilegen train: error: ") and needle in err[0]
+    assert not (out / "checkpoint.safetensors").exists()
+
+
+def test_snap_longer_than_run_is_a_notice(tmp_path, capsys):
+    ns = argparse.Namespace(**{**{k: None for k in COMMAND_LINE}, "data": None, "procedural": True,
+                               "resume": False, "out": str(tmp_path / "r"), "material_class": "stone",
+                               "minutes": 2.0, "snap_min": 10.0})
+    o = T.resolve_options(ns)
+    assert o.snap_min == 10.0 and o.minutes == 2.0
+    assert "--snap-min 10 is longer than the --minutes 2 run" in capsys.readouterr().err
+
+
+def test_options_json_round_trip_keeps_keys_and_order():
+    o = _opts("leather")
+    o.height_scale = 1.5
+    d = o.to_json()
+    assert "recipe_changes" not in d and list(d)[-1] == "height_scale"
+    again = T.TrainingOptions.from_json(json.loads(json.dumps(d)))
+    assert again.to_json() == d and list(again.to_json()) == list(d)
+    old = dict(d, some_future_key=3)
+    del old["phase_align"]  # a run folder of an older version
+    back = T.TrainingOptions.from_json(old)
+    assert back.phase_align is True and back.to_json()["some_future_key"] == 3

@@ -12,7 +12,7 @@ COMMANDS = {
     "render": ("tilegen_mi.render.cli", "render a material folder in a Mitsuba scene"),
     "crosscheck": ("tilegen_mi.render.crosscheck", "compare the built-in renderer with Mitsuba"),
     "dataset": ("tilegen_mi.data.cli", "write a procedural SVBRDF dataset"),
-    "train": ("tilegen_mi.train", "train a tileable generator"),
+    "train": ("tilegen_mi.training.cli", "train a tileable generator"),
     "generate": ("tilegen_mi.generate", "generate material folders from a trained model"),
     "capture": ("tilegen_mi.capture.cli", "capture a tileable material from one flash photo"),
     "demo": ("tilegen_mi.demo", "run the main job on embedded defaults"),

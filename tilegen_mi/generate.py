@@ -20,6 +20,8 @@ import json
 import sys
 from pathlib import Path
 
+from .errors import InputError, OutputError
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("material_class", metavar="CLASS", help="tile, leather, stone or metal (shipped model), or "
@@ -46,7 +48,7 @@ def procedural_pattern(cls: str, seed: int, train_res: int, size: int):
 
     _, pat = sample_material(cls, seed, res=train_res)
     if pat is None:
-        raise ValueError(f"the data module has no pattern for class {cls!r}")
+        raise InputError(f"class {cls!r} has no procedural pattern; pass --pattern FILE or a conditional class")
     k = size // train_res
     return pat[:1].float().repeat(1, 1, k, k)
 
@@ -82,19 +84,26 @@ def run(args) -> int:
     from .maps.photo import load_pattern, save_image
     from .nets import load_generator
     from .render import render_flash
+    from .sheets import flash_display
     from .util import parse_seeds, progress, write_json
 
+    for flag, value in (("--size", args.size), ("--tiled-res", args.tiled_res), ("--spp", args.spp)):
+        if value is not None and value < 1:
+            raise InputError(f"{flag} must be a positive integer, got {value}")
     torch.set_num_threads(1)
     G, meta = load_generator(args.material_class)
     cfg = G.cfg
     cls = cfg.material_class or Path(args.material_class).stem
     seeds = parse_seeds(args.seeds)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"--out {out}: cannot create the folder ({e.strerror or e}); choose another --out") from e
     pattern, pattern_source = None, None
     if args.pattern:
         if not cfg.conditional:
-            raise ValueError(f"the {cls} model is unconditional; drop --pattern")
+            raise InputError(f"the {cls} model is unconditional; drop --pattern")
         pattern = load_pattern(args.pattern)
         n = args.size or pattern.shape[-1]
         n = round_size(n, cfg.total_stride)
@@ -115,7 +124,7 @@ def run(args) -> int:
                             pattern=pattern_source)
         folder = out / f"{cls}_seed{seed:04d}"
         save_material(mat, folder, extra_meta={"generator_kimg": meta.get("kimg")})
-        save_image(folder / "flash.png", tonemap(render_flash(mat)))
+        save_image(folder / "flash.png", flash_display(mat))
         if pat is not None:
             save_image(folder / "pattern.png", pat[0])
         if not args.no_tiled:

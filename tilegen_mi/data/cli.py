@@ -38,54 +38,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def contact_sheet(cls: str, maps, patterns, path, cell: int = 128) -> Path:
-    """Write a contact-sheet PNG: one row per sample with albedo, height, roughness, (metallic,) pattern
-    and a flash rendering (built-in renderer, gamma 2.2 display).
+    """Write a contact-sheet PNG: one row per sample with albedo, height, roughness, (metallic,) normal,
+    pattern and a flash rendering (built-in renderer, gamma 2.2 display); see :mod:`tilegen_mi.sheets`.
 
     Args:
-        cls: class (for the metallic column).
+        cls: class (for the metallic column and the normal intensity).
         maps: (B, C, H, W) stacked maps in [0, 1].
         patterns: (B, P, H, W) or None.
         path: output PNG.
         cell: pixel size of each cell.
     """
-    import numpy as np
-    import torch
-    import torch.nn.functional as F
-    from PIL import Image
-
     from ..maps.material import Material
-    from ..util import atomic_path
+    from ..sheets import CONTACT_COLUMNS, save_material_sheet
 
-    rows = []
-    res = maps.shape[-1]
-    mat = Material.from_channels(maps, height_scale=height_scale_for(cls, res), material_class=cls)
-    try:
-        from ..maps.color import tonemap
-        from ..render import render_flash
-
-        with torch.no_grad():
-            ren = tonemap(render_flash(mat))
-    except ImportError:
-        ren = None
-    for i in range(maps.shape[0]):
-        cols = [maps[i, 0:3].clamp(0, 1) ** (1 / 2.2), maps[i, 3:4].expand(3, -1, -1),
-                maps[i, 4:5].expand(3, -1, -1)]
-        if maps.shape[1] == 6:
-            cols.append(maps[i, 5:6].expand(3, -1, -1))
-        cols.append((mat.normal()[i] * 0.5 + 0.5))
-        if patterns is not None:
-            pt = patterns[i]
-            cols.append(pt.expand(3, -1, -1) if pt.shape[0] == 1 else pt.clamp(0, 1) ** (1 / 2.2))
-        if ren is not None:
-            cols.append(ren[i])
-        cols = [F.interpolate(c[None].float(), size=(cell, cell), mode="bilinear", antialias=True,
-                              align_corners=False)[0] for c in cols]
-        rows.append(torch.cat(cols, 2))
-    img = torch.cat(rows, 1).clamp(0, 1).permute(1, 2, 0).numpy()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        Image.fromarray((img * 255 + 0.5).astype(np.uint8)).save(tmp, format="PNG")
-    return path
+    mat = Material.from_channels(maps, height_scale=height_scale_for(cls, maps.shape[-1]), material_class=cls)
+    return save_material_sheet(path, mat, patterns, CONTACT_COLUMNS, cell=cell, pad=0)
 
 
 def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: str = "binary",
