@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     def step_fn(render, base, backward):
         def run():
             if backward:
-                leaves = {k: v.detach().clone().requires_grad_(True) for k, v in base._maps().items()}
+                leaves = {k: v.detach().clone().requires_grad_(True) for k, v in base.maps().items()}
                 img = render(base.replace(**leaves))
                 img.mean().backward()
             else:

@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     from tilegen_mi.tiling import seam_ratio
     from tilegen_mi.capture.report import contact_sheet, write_outputs
     from tilegen_mi.maps.color import tonemap
-    from tilegen_mi.maps.photo import resize
+    from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
 
     manifest = json.loads(man_path.read_text())

@@ -237,7 +237,7 @@ def standardise(ref: torch.Tensor, *xs: torch.Tensor):
 # ------------------------------------------------------------------------------------------------
 def real_tile_patterns(res: int):
     """Real tile patterns from ../shared (or []), resized so the median brick height ~ training-like."""
-    from tilegen_mi.maps.photo import load_pattern
+    from tilegen_mi.maps.images import load_pattern
 
     folder = SHARED_PATTERNS / "tile"
     if not folder.is_dir():

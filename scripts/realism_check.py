@@ -29,7 +29,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tilegen_mi.maps.material import CLASSES  # noqa: E402
+from tilegen_mi.classes import CLASSES  # noqa: E402
 
 
 def photo_root() -> Path:
@@ -38,7 +38,7 @@ def photo_root() -> Path:
 
 def load_photos(root: Path, res: int) -> dict[str, list[tuple[str, torch.Tensor]]]:
     """Real photos per class as (name, (1, 3, res, res) display-encoded [0, 1])."""
-    from tilegen_mi.maps.photo import load_photo
+    from tilegen_mi.maps.images import load_photo
 
     man = json.loads((root / "manifest.json").read_text())
     out: dict = {c: [] for c in CLASSES}

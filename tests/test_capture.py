@@ -9,7 +9,7 @@ from tilegen_mi.tiling import seam_ratio
 
 from tilegen_mi.capture import optimize as opt
 from tilegen_mi.capture.target import flash_falloff, highlight_leakage, photo_like_target
-from tilegen_mi.maps.io import save_image
+from tilegen_mi.maps.images import save_image
 from tilegen_mi.nets import GeneratorConfig, TileGenerator, save_generator
 
 SIZE = 32

@@ -7,8 +7,9 @@ import torch
 from tilegen_mi.tiling import channel_seam_ratios
 
 from tilegen_mi.data import FolderDataset, ProceduralDataset, augment, sample_batch, sample_material
-from tilegen_mi.data.patterns import load_pattern, validate_pattern
-from tilegen_mi.maps.material import CLASSES
+from tilegen_mi.data.patterns import validate_pattern
+from tilegen_mi.maps.images import load_pattern
+from tilegen_mi.classes import CLASSES
 
 RES = 64
 SEEDS = list(range(16))

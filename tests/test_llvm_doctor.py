@@ -53,9 +53,8 @@ def fake(tmp_path, monkeypatch):
         return {"ok": False, "major": None, "error": "is an LLVM older than 16 (no LLVMGetVersion)"}
 
     monkeypatch.setattr(_llvm, "probe_llvm", fake_probe)
-    _llvm.reset()
+    monkeypatch.setattr(_llvm, "_CHOICE", None)  # forget the cached choice; restored afterwards
     yield sysroot, probed
-    _llvm.reset()
     os.environ.clear()
     os.environ.update(saved_env)
 
@@ -142,7 +141,7 @@ def test_verified_probe_is_remembered(fake, monkeypatch):
     monkeypatch.setattr(_llvm, "_preload", lambda libs: None)
     c = _llvm.ensure_llvm()
     assert os.environ["DRJIT_LIBLLVM_PATH"] == c.path == str(lib) and probed == [str(lib)]
-    _llvm.reset()
+    monkeypatch.setattr(_llvm, "_CHOICE", None)
     _llvm.ensure_llvm()  # a child process inherits the verification: no second probe
     assert probed == [str(lib)]
 

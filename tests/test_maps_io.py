@@ -11,7 +11,7 @@ from PIL import Image
 
 from tilegen_mi.maps import Material
 from tilegen_mi.maps import io as mio
-from tilegen_mi.maps import photo
+from tilegen_mi.maps import exr, images, png
 from tilegen_mi.maps.color import linear_to_srgb
 
 torch.set_num_threads(1)
@@ -67,7 +67,7 @@ def test_16bit_png_all_filters_decode_exactly(tmp_path, channels):
     arr = np.random.default_rng(channels).integers(0, 65536, (9, 7, channels), dtype=np.uint16)
     f = tmp_path / "f.png"
     f.write_bytes(_png_with_filters(arr, [0, 1, 2, 3, 4]))
-    got, info = photo.decode_image(f)
+    got, info = images.decode_image(f)
     assert info["bits"] == 16
     np.testing.assert_array_equal(np.rint(got * 65535).astype(np.uint16), arr)
 
@@ -78,16 +78,16 @@ def test_encode_png_round_trip(tmp_path, dtype, channels):
     top = np.iinfo(dtype).max
     arr = np.random.default_rng(0).integers(0, top + 1, (5, 6, channels)).astype(dtype)
     f = tmp_path / "e.png"
-    f.write_bytes(photo.encode_png(arr))
-    got, _ = photo.decode_image(f)
+    f.write_bytes(png.encode_png(arr))
+    got, _ = images.decode_image(f)
     np.testing.assert_array_equal(np.rint(got * top).astype(dtype), arr)
 
 
 def test_our_pngs_open_unchanged_in_pillow(tmp_path):
     g16 = np.random.default_rng(1).integers(0, 65536, (6, 5), dtype=np.uint16)
     rgb8 = np.random.default_rng(2).integers(0, 256, (6, 5, 3), dtype=np.uint8)
-    (tmp_path / "g16.png").write_bytes(photo.encode_png(g16))
-    (tmp_path / "rgb8.png").write_bytes(photo.encode_png(rgb8))
+    (tmp_path / "g16.png").write_bytes(png.encode_png(g16))
+    (tmp_path / "rgb8.png").write_bytes(png.encode_png(rgb8))
     with Image.open(tmp_path / "g16.png") as im:
         assert im.mode.startswith("I;16")
         np.testing.assert_array_equal(np.asarray(im), g16)
@@ -99,7 +99,7 @@ def test_our_pngs_open_unchanged_in_pillow(tmp_path):
 def test_pillow_16bit_grey_is_not_truncated(tmp_path):
     a = (np.arange(64 * 64).reshape(64, 64) * 16 + 3).astype(np.uint16)  # many values between 8-bit codes
     Image.fromarray(a).save(tmp_path / "p16.png")
-    x = photo.load_pattern(tmp_path / "p16.png")
+    x = images.load_pattern(tmp_path / "p16.png")
     assert x.shape == (1, 1, 64, 64)
     np.testing.assert_allclose(x[0, 0].numpy(), a / 65535.0, atol=1e-7)
     assert len(torch.unique(x)) == a.size  # 8-bit decoding would give at most 256 values
@@ -107,31 +107,31 @@ def test_pillow_16bit_grey_is_not_truncated(tmp_path):
 
 def test_16bit_rgb_decoded_beyond_pillow(tmp_path):
     a = np.random.default_rng(3).integers(0, 65536, (8, 8, 3), dtype=np.uint16)
-    (tmp_path / "rgb16.png").write_bytes(photo.encode_png(a))
-    x = photo.load_image(tmp_path / "rgb16.png")
+    (tmp_path / "rgb16.png").write_bytes(png.encode_png(a))
+    x = images.load_image(tmp_path / "rgb16.png")
     np.testing.assert_allclose(x[0].permute(1, 2, 0).numpy(), a / 65535.0, atol=1e-7)
 
 
 def test_modes_grey_rgba_palette_bilevel(tmp_path):
     rgba = np.random.default_rng(4).integers(0, 256, (6, 6, 4), dtype=np.uint8)
     Image.fromarray(rgba, "RGBA").save(tmp_path / "rgba.png")
-    x = photo.load_image(tmp_path / "rgba.png", "rgb")
+    x = images.load_image(tmp_path / "rgba.png", "rgb")
     np.testing.assert_allclose(x[0].permute(1, 2, 0).numpy(), rgba[..., :3] / 255.0, atol=1e-7)
-    xa = photo.load_image(tmp_path / "rgba.png", "rgba")
+    xa = images.load_image(tmp_path / "rgba.png", "rgba")
     np.testing.assert_allclose(xa[0, 3].numpy(), rgba[..., 3] / 255.0, atol=1e-7)
     g = rgba[..., 0]
     Image.fromarray(g, "L").save(tmp_path / "g.png")
-    xg = photo.load_image(tmp_path / "g.png", "rgb")
+    xg = images.load_image(tmp_path / "g.png", "rgb")
     assert xg.shape == (1, 3, 6, 6) and torch.equal(xg[:, 0], xg[:, 2])
-    gray = photo.load_image(tmp_path / "rgba.png", "gray")
-    want = (rgba[..., :3] / 255.0 * np.array(photo.LUMA)).sum(-1)
+    gray = images.load_image(tmp_path / "rgba.png", "gray")
+    want = (rgba[..., :3] / 255.0 * np.array(images.LUMA)).sum(-1)
     np.testing.assert_allclose(gray[0, 0].numpy(), want, atol=1e-6)
     pal = Image.fromarray(rgba[..., :3], "RGB").convert("P", palette=Image.Palette.ADAPTIVE, colors=8)
     pal.save(tmp_path / "p.png")
-    xp = photo.load_image(tmp_path / "p.png")
+    xp = images.load_image(tmp_path / "p.png")
     np.testing.assert_allclose(xp[0].permute(1, 2, 0).numpy(), np.asarray(pal.convert("RGB")) / 255.0, atol=1e-7)
     Image.fromarray(g > 127).save(tmp_path / "b.png")
-    xb = photo.load_image(tmp_path / "b.png", "gray")
+    xb = images.load_image(tmp_path / "b.png", "gray")
     assert set(torch.unique(xb).tolist()) <= {0.0, 1.0}
 
 
@@ -142,22 +142,22 @@ def test_non_square_crop_policies(tmp_path):
     a = np.random.default_rng(5).integers(0, 256, (10, 16, 3), dtype=np.uint8)
     Image.fromarray(a).save(tmp_path / "wide.png")
     with pytest.warns(UserWarning, match="not square"):
-        x = photo.load_image(tmp_path / "wide.png")
+        x = images.load_image(tmp_path / "wide.png")
     np.testing.assert_allclose(x[0].permute(1, 2, 0).numpy(), a[:, 3:13] / 255.0, atol=1e-7)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert photo.load_image(tmp_path / "wide.png", crop="none").shape == (1, 3, 10, 16)
+        assert images.load_image(tmp_path / "wide.png", crop="none").shape == (1, 3, 10, 16)
     with pytest.raises(ValueError, match="wide.png.*not square"):
-        photo.load_image(tmp_path / "wide.png", crop="error")
+        images.load_image(tmp_path / "wide.png", crop="error")
 
 
 def test_resize_area_is_box_mean_and_bicubic_stays_in_range(tmp_path):
     a = np.random.default_rng(6).integers(0, 256, (8, 8), dtype=np.uint8)
     Image.fromarray(a).save(tmp_path / "g.png")
-    x = photo.load_image(tmp_path / "g.png", "gray", size=4)
+    x = images.load_image(tmp_path / "g.png", "gray", size=4)
     want = (a / 255.0).reshape(4, 2, 4, 2).mean((1, 3))
     np.testing.assert_allclose(x[0, 0].numpy(), want, atol=1e-6)
-    up = photo.load_image(tmp_path / "g.png", "gray", size=(16, 12))
+    up = images.load_image(tmp_path / "g.png", "gray", size=(16, 12))
     assert up.shape == (1, 1, 16, 12) and 0.0 <= float(up.min()) and float(up.max()) <= 1.0
 
 
@@ -169,78 +169,78 @@ def test_bad_files_name_the_file_and_problem(tmp_path):
     Image.fromarray(np.random.default_rng(8).integers(0, 256, (64, 64, 3), dtype=np.uint8)).save(tmp_path / "ok.jpg")
     data = (tmp_path / "ok.png").read_bytes()
     with pytest.raises(FileNotFoundError, match=r"okk\.png.*Did you mean: ok\.png"):
-        photo.load_image(tmp_path / "okk.png")
+        images.load_image(tmp_path / "okk.png")
     (tmp_path / "empty.png").write_bytes(b"")
     with pytest.raises(ValueError, match=r"empty\.png.*empty \(0 bytes\)"):
-        photo.load_image(tmp_path / "empty.png")
+        images.load_image(tmp_path / "empty.png")
     (tmp_path / "text.png").write_text("hello, not an image")
     with pytest.raises(ValueError, match=r"text\.png.*not an image"):
-        photo.load_image(tmp_path / "text.png")
+        images.load_image(tmp_path / "text.png")
     for n in (len(data) // 2, len(data) - 5):  # Pillow alone loads the second one silently
         (tmp_path / "cut.png").write_bytes(data[:n])
         with pytest.raises(ValueError, match=r"cut\.png.*truncated"):
-            photo.load_image(tmp_path / "cut.png")
+            images.load_image(tmp_path / "cut.png")
     bad = bytearray(data)
     bad[60] ^= 0xFF
     (tmp_path / "crc.png").write_bytes(bytes(bad))
     with pytest.raises(ValueError, match=r"crc\.png.*(CRC|corrupt)"):
-        photo.load_image(tmp_path / "crc.png")
+        images.load_image(tmp_path / "crc.png")
     jpg = (tmp_path / "ok.jpg").read_bytes()
     (tmp_path / "cut.jpg").write_bytes(jpg[: len(jpg) // 2])
     with pytest.raises(ValueError, match=r"cut\.jpg.*truncated"):
-        photo.load_image(tmp_path / "cut.jpg")
+        images.load_image(tmp_path / "cut.jpg")
     with pytest.raises(ValueError, match="is a folder"):
-        photo.load_image(tmp_path)
+        images.load_image(tmp_path)
     with pytest.raises(ValueError, match="mode"):
-        photo.load_image(tmp_path / "ok.png", mode="cmyk")
+        images.load_image(tmp_path / "ok.png", mode="cmyk")
 
 
 def test_exr_round_trip_and_nan_rejected(tmp_path):
     a = torch.rand(1, 3, 5, 7, generator=torch.Generator().manual_seed(1)) * 3.0  # HDR values
-    mio.save_image(tmp_path / "r.exr", a)
-    assert torch.equal(photo.load_image(tmp_path / "r.exr", crop="none"), a)
+    images.save_image(tmp_path / "r.exr", a)
+    assert torch.equal(images.load_image(tmp_path / "r.exr", crop="none"), a)
     g = torch.rand(1, 1, 5, 7)
-    mio.save_image(tmp_path / "g.exr", g)
-    assert torch.equal(photo.load_image(tmp_path / "g.exr", "gray", crop="none"), g)
-    assert photo.load_photo(tmp_path / "r.exr", crop="none").max() <= 1.0
+    images.save_image(tmp_path / "g.exr", g)
+    assert torch.equal(images.load_image(tmp_path / "g.exr", "gray", crop="none"), g)
+    assert images.load_photo(tmp_path / "r.exr", crop="none").max() <= 1.0
     a[0, 1, 2, 3] = float("nan")
-    photo.write_exr(tmp_path / "nan.exr", {"R": a[0, 0].numpy(), "G": a[0, 1].numpy(), "B": a[0, 2].numpy()})
+    exr.write_exr(tmp_path / "nan.exr", {"R": a[0, 0].numpy(), "G": a[0, 1].numpy(), "B": a[0, 2].numpy()})
     with pytest.raises(ValueError, match=r"nan\.exr.*NaN"):
-        photo.load_image(tmp_path / "nan.exr", crop="none")
+        images.load_image(tmp_path / "nan.exr", crop="none")
     (tmp_path / "fake.exr").write_bytes(b"v/1\x01" + b"\x00" * 40)
     with pytest.raises(ValueError, match=r"fake\.exr.*OpenEXR"):
-        photo.load_image(tmp_path / "fake.exr")
+        images.load_image(tmp_path / "fake.exr")
 
 
 def test_save_image_png_8_16_jpg_and_errors(tmp_path):
     x = torch.rand(1, 3, 6, 6, generator=torch.Generator().manual_seed(2))
-    mio.save_image(tmp_path / "a.png", x)
-    assert (photo.load_image(tmp_path / "a.png") - x).abs().max() <= 0.5 / 255 + 1e-6
-    mio.save_image(tmp_path / "a16.png", x, bits=16)
-    assert (photo.load_image(tmp_path / "a16.png") - x).abs().max() <= 0.5 / 65535 + 1e-7
-    mio.save_image(tmp_path / "lin.png", x, linear=True)
-    assert (photo.load_image(tmp_path / "lin.png") - x.clamp(1e-6, 1) ** (1 / 2.2)).abs().max() <= 0.5 / 255 + 1e-6
-    mio.save_image(tmp_path / "a.jpg", x)
-    assert photo.load_image(tmp_path / "a.jpg").shape == (1, 3, 6, 6)
-    mio.save_image(tmp_path / "g.png", x[0, 0])  # (H, W)
-    assert photo.load_image(tmp_path / "g.png", "gray").shape == (1, 1, 6, 6)
+    images.save_image(tmp_path / "a.png", x)
+    assert (images.load_image(tmp_path / "a.png") - x).abs().max() <= 0.5 / 255 + 1e-6
+    images.save_image(tmp_path / "a16.png", x, bits=16)
+    assert (images.load_image(tmp_path / "a16.png") - x).abs().max() <= 0.5 / 65535 + 1e-7
+    images.save_image(tmp_path / "lin.png", x, linear=True)
+    assert (images.load_image(tmp_path / "lin.png") - x.clamp(1e-6, 1) ** (1 / 2.2)).abs().max() <= 0.5 / 255 + 1e-6
+    images.save_image(tmp_path / "a.jpg", x)
+    assert images.load_image(tmp_path / "a.jpg").shape == (1, 3, 6, 6)
+    images.save_image(tmp_path / "g.png", x[0, 0])  # (H, W)
+    assert images.load_image(tmp_path / "g.png", "gray").shape == (1, 1, 6, 6)
     with pytest.raises(ValueError, match="batch of 2"):
-        mio.save_image(tmp_path / "b.png", torch.rand(2, 3, 4, 4))
+        images.save_image(tmp_path / "b.png", torch.rand(2, 3, 4, 4))
     with pytest.raises(ValueError, match="NaN"):
-        mio.save_image(tmp_path / "n.png", torch.full((1, 3, 2, 2), float("nan")))
+        images.save_image(tmp_path / "n.png", torch.full((1, 3, 2, 2), float("nan")))
 
 
 def test_save_image_is_atomic(tmp_path, monkeypatch):
     f = tmp_path / "keep.png"
-    mio.save_image(f, torch.zeros(1, 3, 4, 4))
+    images.save_image(f, torch.zeros(1, 3, 4, 4))
     before = f.read_bytes()
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(photo, "encode_png", boom)
+    monkeypatch.setattr(images, "encode_png", boom)
     with pytest.raises(RuntimeError):
-        mio.save_image(f, torch.ones(1, 3, 4, 4))
+        images.save_image(f, torch.ones(1, 3, 4, 4))
     assert f.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]
 
@@ -360,15 +360,15 @@ def test_load_material_errors(tmp_path, rng):
     assert mio.load_material(d).roughness.shape == (1, 1, 24, 32)  # the EXR has everything
     with pytest.raises(FileNotFoundError, match="roughness.png"):
         mio.load_material(d, prefer="png")
-    mio.save_image(d / "roughness.png", torch.rand(1, 1, 8, 8))
+    images.save_image(d / "roughness.png", torch.rand(1, 1, 8, 8))
     with pytest.raises(ValueError, match="different sizes"):
         mio.load_material(d, prefer="png")
     bare = tmp_path / "bare"
     bare.mkdir()
     m = _material(rng, metallic=False, cls="tile")
-    mio.save_image(bare / "albedo.png", linear_to_srgb(m.albedo))
-    mio.save_image(bare / "height.png", m.height, bits=16)
-    mio.save_image(bare / "roughness.png", m.roughness)
+    images.save_image(bare / "albedo.png", linear_to_srgb(m.albedo))
+    images.save_image(bare / "height.png", m.height, bits=16)
+    images.save_image(bare / "roughness.png", m.roughness)
     with pytest.warns(UserWarning, match="no material.json"):
         got = mio.load_material(bare)
     assert got.height_scale == mio.DEFAULT_HEIGHT_SCALE and got.material_class is None
@@ -383,9 +383,9 @@ def test_real_tile_patterns_load(photos_dir):
         pytest.skip("no tile patterns")
     bits = set()
     for f in files:
-        _, info = photo.decode_image(f)
+        _, info = images.decode_image(f)
         bits.add(info["bits"])
-        p = photo.load_pattern(f, size=128)
+        p = images.load_pattern(f, size=128)
         assert p.shape == (1, 1, 128, 128), f
         assert 0.0 <= float(p.min()) and float(p.max()) <= 1.0, f
         assert 0.7 <= float(p.mean()) <= 0.94, (f, float(p.mean()))
@@ -395,6 +395,6 @@ def test_real_tile_patterns_load(photos_dir):
 def test_real_photo_loads(photos_dir):
     manifest = json.loads((photos_dir / "manifest.json").read_text())
     entry = manifest["photos"][0]
-    x = photo.load_photo(photos_dir / entry["photo"], size=64)
+    x = images.load_photo(photos_dir / entry["photo"], size=64)
     assert x.shape == (1, 3, 64, 64) and 0.0 <= float(x.min()) and float(x.max()) <= 1.0
     assert float(x.std()) > 0.01

@@ -308,7 +308,7 @@ def test_envmap_is_generated_and_oriented(mi):
     import numpy as np
 
     from tilegen_mi.render import MitsubaRenderer
-    from tilegen_mi.render.mitsuba import procedural_sky, sky_envmap_path
+    from tilegen_mi.render.scenes import procedural_sky, sky_envmap_path
 
     sky = procedural_sky(64, 32)
     assert sky.shape == (32, 64, 3) and sky.dtype == np.float32 and (sky > 0).all()
@@ -323,7 +323,7 @@ def test_envmap_is_generated_and_oriented(mi):
 
 def test_user_scene_following_the_naming_works(mi, tmp_path):
     from tilegen_mi.render import MitsubaRenderer
-    from tilegen_mi.render.mitsuba import write_placeholder_textures
+    from tilegen_mi.render.scenes import write_placeholder_textures
 
     write_placeholder_textures(tmp_path / "tex")
     xml = tmp_path / "mine.xml"
@@ -370,9 +370,9 @@ def test_tiled_preview_has_no_seam(mi):
 
 
 def test_render_cli_writes_png_and_exr(mi, tmp_path):
-    pytest.importorskip("tilegen_mi.maps.io")
     from tilegen_mi.cli import main
-    from tilegen_mi.maps.io import load_image, save_material
+    from tilegen_mi.maps.images import load_image
+    from tilegen_mi.maps.io import save_material
 
     save_material(smooth_test_material(32, seed=2), tmp_path / "mat")
     assert main(["render", str(tmp_path / "mat"), "--spp", "4", "--out", str(tmp_path / "a.png")]) == 0

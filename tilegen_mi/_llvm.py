@@ -405,11 +405,5 @@ def ensure_llvm() -> LLVMChoice:
     return _CHOICE
 
 
-def reset() -> None:
-    """Forget the cached choice (for tests; does not unload anything)."""
-    global _CHOICE
-    _CHOICE = None
-
-
 __all__ = ["MIN_LLVM_MAJOR", "INSTALL_HINT", "LLVMNotFoundError", "LLVMChoice", "find_llvm", "ensure_llvm",
-           "probe_llvm", "llvm_major_from_name", "loaded_llvm_libraries", "SYSTEM_PATTERNS", "reset"]
+           "probe_llvm", "llvm_major_from_name", "loaded_llvm_libraries", "SYSTEM_PATTERNS"]

@@ -4,6 +4,7 @@ Call :func:`mitsuba` to get the ``mitsuba`` module with a variant set. The varia
 ``TILEGEN_VARIANT`` if set, ``cuda_ad_rgb`` when a CUDA device is usable by torch (so torch tensors and
 Dr.Jit arrays live on the same device and ``dr.wrap`` needs no copies), else ``llvm_ad_rgb``.
 A suitable libLLVM is located first (see :mod:`tilegen_mi._llvm`), so Dr.Jit never aborts on an old LLVM.
+Code that adds Mitsuba plugins registers them with :func:`on_variant_set` (the renderers do).
 """
 from __future__ import annotations
 
@@ -11,9 +12,11 @@ import os
 import threading
 
 from ._llvm import LLVMNotFoundError, ensure_llvm
+from .errors import InputError
 
 _LOCK = threading.Lock()
 _MI = None
+_VARIANT_HOOKS: list = []
 
 
 def _cuda_usable() -> bool:
@@ -34,14 +37,15 @@ def default_variant() -> str:
     return "cuda_ad_rgb" if _cuda_usable() else "llvm_ad_rgb"
 
 
-def _register_plugins(mi) -> None:
-    try:
-        from .render import mitsuba_bsdf  # registers the package's BSDF plugin for this variant
-    except ModuleNotFoundError as e:  # a build without the render package: plain Mitsuba still works
-        if e.name not in ("tilegen_mi.render", "tilegen_mi.render.mitsuba_bsdf"):
-            raise
-        return
-    mitsuba_bsdf.register(mi)
+def on_variant_set(hook) -> None:
+    """Call ``hook(mi)`` after every variant change made by :func:`mitsuba`, and at once when a variant is
+    already set (how the renderers register their Mitsuba plugins without this module importing them)."""
+    with _LOCK:
+        if hook not in _VARIANT_HOOKS:
+            _VARIANT_HOOKS.append(hook)
+        mi = _MI
+    if mi is not None:
+        hook(mi)
 
 
 def mitsuba(variant: str | None = None):
@@ -49,7 +53,7 @@ def mitsuba(variant: str | None = None):
 
     Raises:
         LLVMNotFoundError: for an LLVM variant when no libLLVM >= 16 can be found (never an abort).
-        RuntimeError: when the variant is not available in the installed Mitsuba.
+        InputError: when the variant is not available in the installed Mitsuba.
     """
     global _MI
     with _LOCK:
@@ -66,12 +70,13 @@ def mitsuba(variant: str | None = None):
 
         if mi.variant() != variant:
             if variant not in mi.variants():
-                raise RuntimeError(f"Mitsuba variant {variant!r} is not available; have {mi.variants()}. "
+                raise InputError(f"Mitsuba variant {variant!r} is not available; have {mi.variants()}. "
                                    f"Unset TILEGEN_VARIANT or choose one of those.")
             mi.set_variant(variant)
-            _register_plugins(mi)
+            for hook in _VARIANT_HOOKS:
+                hook(mi)
         _MI = mi
         return mi
 
 
-__all__ = ["mitsuba", "default_variant", "LLVMNotFoundError"]
+__all__ = ["mitsuba", "default_variant", "on_variant_set"]

@@ -151,7 +151,7 @@ def cache_info(checks: list) -> dict:
 
 def weights_info(checks: list) -> dict:
     """Shipped generator checkpoints (``<class>.safetensors`` with JSON metadata) in weights_dir()."""
-    from .maps.material import CLASSES
+    from .classes import CLASSES
     from .util import weights_dir
 
     d = weights_dir()

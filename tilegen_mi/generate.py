@@ -79,7 +79,7 @@ def run(args) -> int:
 
     from .maps.color import tonemap
     from .maps.io import save_material
-    from .maps.photo import load_pattern, save_image
+    from .maps.images import load_pattern, save_image
     from .nets import load_generator
     from .render import render_flash
     from .util import parse_seeds, progress, write_json

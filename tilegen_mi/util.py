@@ -10,6 +10,10 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from .errors import InputError, OutputError
+
+SEEDS_HINT = "use e.g. '0-7' or '1,4,10-12'"
+
 
 def parse_seeds(spec: str | int | Iterable[int]) -> list[int]:
     """``"0-7"`` -> [0..7]; ``"1,4,10-12"`` -> [1, 4, 10, 11, 12]; ints and lists pass through."""
@@ -22,16 +26,21 @@ def parse_seeds(spec: str | int | Iterable[int]) -> list[int]:
         part = part.strip()
         if not part:
             continue
-        if "-" in part[1:]:
-            a, b = part.split("-", 1) if not part.startswith("-") else (part, None)
-            a, b = int(a), int(b)
-            if b < a:
-                raise ValueError(f"bad seed range {part!r}: end before start")
-            out.extend(range(a, b + 1))
-        else:
-            out.append(int(part))
+        try:
+            if "-" in part[1:]:
+                a, b = part.split("-", 1) if not part.startswith("-") else (part, None)
+                a, b = int(a), int(b)
+                if b < a:
+                    raise InputError(f"bad seed range {part!r}: end before start; {SEEDS_HINT}")
+                out.extend(range(a, b + 1))
+            else:
+                out.append(int(part))
+        except (TypeError, ValueError) as e:
+            if isinstance(e, InputError):
+                raise
+            raise InputError(f"bad seed {part!r} in {spec!r}; {SEEDS_HINT}") from None
     if not out:
-        raise ValueError(f"no seeds in {spec!r}")
+        raise InputError(f"no seeds in {spec!r}; {SEEDS_HINT}")
     return out
 
 
@@ -42,8 +51,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     Works for files and directories alike (whatever the body creates at the yielded path).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    except OSError as e:
+        raise OutputError(f"{path}: cannot write there ({e.strerror or e}); choose another output path or make "
+                          f"{path.parent} writable") from None
     target = tmp / path.name
     try:
         yield target

@@ -13,7 +13,7 @@ import argparse
 import os
 import sys
 
-from ..maps.material import CLASSES
+from ..classes import CLASSES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

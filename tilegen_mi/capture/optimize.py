@@ -551,7 +551,7 @@ def load_inputs(photo_path, cls: str, pattern_path=None, size: int = 256, method
                 scale: Optional[int] = None, notice: Callable[[str], Any] = print) -> tuple:
     """Read and check the photo (and pattern) of a capture.
 
-    The photo is decoded (PNG/JPEG/EXR, see :func:`tilegen_mi.maps.io.load_image`); a non-square photo is
+    The photo is decoded (PNG/JPEG/EXR, see :func:`tilegen_mi.maps.images.load_image`); a non-square photo is
     centre-cropped with a notice. The pattern must be square (a non-square pattern is an error, since its
     aspect cannot match the square capture) and at least as large as the (cropped) photo; a pattern k times
     the photo's side gives a k times larger material (side ``k * size``). It is checked against the class
@@ -565,8 +565,7 @@ def load_inputs(photo_path, cls: str, pattern_path=None, size: int = 256, method
     """
     from pathlib import Path
 
-    from ..maps.io import load_image
-    from ..maps.photo import _is_exr, center_crop, resize
+    from ..maps import center_crop, is_exr, load_image, resize
 
     info: dict = {"photo": str(photo_path)}
     img = load_image(photo_path, "rgb", crop="none")
@@ -578,7 +577,7 @@ def load_inputs(photo_path, cls: str, pattern_path=None, size: int = 256, method
         img = center_crop(img)
         info["cropped"] = True
     side = img.shape[-1]
-    if _is_exr(Path(photo_path)):
+    if is_exr(Path(photo_path)):
         img = tonemap(img)
     photo = resize(img.clamp(0, 1), size, "area").clamp(0, 1) if side != size else img.clamp(0, 1)
     conditional = cls in CONDITIONAL_CLASSES and method == "gan"

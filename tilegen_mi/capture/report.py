@@ -283,7 +283,7 @@ def write_outputs(result, out_dir: str | os.PathLike, inputs: Optional[dict] = N
     """
     import time
 
-    from ..maps.io import save_image, save_material
+    from ..maps import save_image, save_material
 
     out_dir = Path(out_dir)
     _guard_out(out_dir)

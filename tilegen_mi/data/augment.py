@@ -8,13 +8,9 @@ from __future__ import annotations
 
 import torch
 
-from ..classes import CLASS_TABLE
+from ..classes import get_class
 
-__all__ = ["AUG_CONFIG", "augment", "rgb_to_hsv", "hsv_to_rgb", "hue_shift"]
-
-#: class -> (hue jitter half-range, power jitter range on height/roughness, rotations allowed), from
-#: :data:`tilegen_mi.classes.CLASS_TABLE`
-AUG_CONFIG = {c: m.augment for c, m in CLASS_TABLE.items()}
+__all__ = ["augment", "rgb_to_hsv", "hsv_to_rgb", "hue_shift"]
 
 
 def rgb_to_hsv(rgb: torch.Tensor) -> torch.Tensor:
@@ -58,7 +54,7 @@ def augment(cls: str, maps: torch.Tensor, pattern: torch.Tensor | None, g: torch
     """Augment one sample.
 
     Args:
-        cls: material class (selects the ranges of :data:`AUG_CONFIG`).
+        cls: material class (selects the ranges :attr:`tilegen_mi.classes.MaterialClass.augment`).
         maps: (C, H, W) channels [albedo(3, linear), height, roughness(, metallic)] in [0, 1].
         pattern: (P, H, W) or None; rolled and rotated together with the maps.
         g: generator (the result is a deterministic function of its state).
@@ -67,7 +63,7 @@ def augment(cls: str, maps: torch.Tensor, pattern: torch.Tensor | None, g: torch
     Returns:
         (maps, pattern) with the same shapes (H == W required when rotating).
     """
-    cfg = AUG_CONFIG[cls]
+    cfg = get_class(cls).augment
     maps = maps.clone()
     u = torch.rand(4, generator=g)
     maps[0:3] = hue_shift(maps[0:3], (u[0].item() * 2 - 1) * cfg["hue"])

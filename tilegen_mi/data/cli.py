@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from ..classes import get_class, height_scale_for
+from ..errors import InputError
 
 __all__ = ["add_arguments", "run", "contact_sheet", "write_dataset"]
 
@@ -103,16 +104,16 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
     from .. import __version__
 
     if count < 1:
-        raise ValueError(f"--count must be >= 1, got {count}")
+        raise InputError(f"--count must be >= 1, got {count}")
     if res < 16:
-        raise ValueError(f"--res must be >= 16, got {res}")
+        raise InputError(f"--res must be >= 16, got {res}")
     if pattern_mode == "color" and cls != "tile":
-        raise ValueError("--pattern color is only defined for the tile class")
+        raise InputError("--pattern color is only defined for the tile class")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     man_path = out / "manifest.json"
     settings = {"class": cls, "res": res, "seed": seed, "pattern_mode": pattern_mode, "augment": augment,
-                "generator": "tilegen_mi.data.procedural", "version": __version__,
+                "generator": "tilegen_mi.data.materials", "version": __version__,
                 "height_scale": height_scale_for(cls, res),
                 "channels": ["albedo_r", "albedo_g", "albedo_b", "height", "roughness"]
                 + (["metallic"] if get_class(cls).metallic else []),
@@ -123,7 +124,7 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
         old = json.loads(man_path.read_text())
         same = all(old.get(k) == settings[k] for k in ("class", "res", "seed", "pattern_mode", "augment"))
         if not same:
-            raise ValueError(f"{man_path}: settings differ from this run; use another --out or drop --resume")
+            raise InputError(f"{man_path}: settings differ from this run; use another --out or drop --resume")
         done, seeds = list(old["files"]), list(old["seeds"])
     start = time.time()
     sheet_maps, sheet_pats = [], []

@@ -14,7 +14,8 @@ import torch
 from torch.utils.data import Dataset
 
 from ..classes import CLASSES, CONDITIONAL_CLASSES, height_scale_for
-from .augment import augment as _augment
+from ..errors import InputError, InputFileNotFound
+from .augment import augment as augment_sample
 from .sampling import sample_batch, sample_generator
 
 __all__ = ["ProceduralDataset", "FolderDataset", "item_seed", "write_sample", "read_sample", "SAMPLE_SUFFIX"]
@@ -43,9 +44,9 @@ class ProceduralDataset(Dataset):
     def __init__(self, cls: str, res: int = 128, length: int = 10000, seed: int = 0, augment: bool = True,
                  pattern_mode: str = "binary"):
         if cls not in CLASSES:
-            raise ValueError(f"unknown material class {cls!r}; expected one of {CLASSES}")
+            raise InputError(f"unknown material class {cls!r}; expected one of {CLASSES}")
         if length < 1:
-            raise ValueError(f"length must be >= 1, got {length}")
+            raise InputError(f"length must be >= 1, got {length}")
         self.cls, self.res, self.length, self.seed = cls, int(res), int(length), int(seed)
         self.augment, self.pattern_mode = bool(augment), pattern_mode
 
@@ -61,7 +62,7 @@ class ProceduralDataset(Dataset):
         m = maps[0]
         p = pat[0] if pat is not None else None
         if self.augment:
-            m, p = _augment(self.cls, m, p, sample_generator(self.cls, s, stream=1))
+            m, p = augment_sample(self.cls, m, p, sample_generator(self.cls, s, stream=1))
         item = {"maps": m}
         if p is not None:
             item["pattern"] = p
@@ -93,7 +94,7 @@ def read_sample(path: Path) -> dict:
     except FileNotFoundError:
         raise
     except Exception as e:  # corrupt or foreign file
-        raise ValueError(f"{path}: not a readable tilegen sample ({e}); regenerate it with `tilegen dataset`") from e
+        raise InputError(f"{path}: not a readable tilegen sample ({e}); regenerate it with `tilegen dataset`") from e
     return out
 
 
@@ -110,20 +111,20 @@ class FolderDataset(Dataset):
         self.root = Path(root)
         man = self.root / "manifest.json"
         if not man.exists():
-            raise FileNotFoundError(f"{man} not found; create the dataset with `tilegen dataset CLASS --out {root}`")
+            raise InputFileNotFound(f"{man} not found; create the dataset with `tilegen dataset CLASS --out {root}`")
         try:
             self.manifest = json.loads(man.read_text())
         except json.JSONDecodeError as e:
-            raise ValueError(f"{man}: invalid JSON ({e}); regenerate the dataset") from e
+            raise InputError(f"{man}: invalid JSON ({e}); regenerate the dataset") from e
         self.cls = self.manifest.get("class")
         if self.cls not in CLASSES:
-            raise ValueError(f"{man}: unknown class {self.cls!r}")
+            raise InputError(f"{man}: unknown class {self.cls!r}")
         self.files = [self.root / f for f in self.manifest.get("files", [])]
         if not self.files:
-            raise ValueError(f"{man} lists no samples; regenerate the dataset")
+            raise InputError(f"{man} lists no samples; regenerate the dataset")
         missing = [f for f in self.files if not f.exists()]
         if missing:
-            raise FileNotFoundError(f"{missing[0]} (listed in {man}) is missing; regenerate the dataset")
+            raise InputFileNotFound(f"{missing[0]} (listed in {man}) is missing; regenerate the dataset")
         self.res = int(self.manifest.get("res", 0))
         self.augment, self.seed = bool(augment), int(seed)
 
@@ -143,7 +144,7 @@ class FolderDataset(Dataset):
         d = read_sample(self.files[i])
         m, p = d["maps"], d.get("pattern")
         if self.augment:
-            m, p = _augment(self.cls, m, p, sample_generator(self.cls, item_seed(self.seed, i), stream=2))
+            m, p = augment_sample(self.cls, m, p, sample_generator(self.cls, item_seed(self.seed, i), stream=2))
         item = {"maps": m}
         if p is not None and self.cls in CONDITIONAL_CLASSES:
             item["pattern"] = p

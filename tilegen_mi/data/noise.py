@@ -16,12 +16,10 @@ from functools import lru_cache
 
 import torch
 
-from ..periodic import periodic_blur
-
 __all__ = [
     "freq_grid", "spectral_noise", "fbm", "bandpass_noise", "directional_noise", "normalize01", "smoothstep",
     "worley", "draw_strokes", "polyline_segments", "pixel_coords", "wrap_delta", "rand", "randn", "uniform", "choice", "randint",
-    "periodic_blur", "lerp",
+    "lerp",
 ]
 
 

@@ -1,4 +1,5 @@
-"""Condition patterns: loading user pattern images and checking their value conventions.
+"""Condition patterns: checking their value conventions (read pattern images with
+:func:`tilegen_mi.maps.images.load_pattern`).
 
 Conventions (those of the paper's released test patterns, which the conditional models learn):
 
@@ -8,27 +9,11 @@ Conventions (those of the paper's released test patterns, which the conditional 
 """
 from __future__ import annotations
 
-from pathlib import Path
-
-import numpy as np
 import torch
-import torch.nn.functional as F
 
-__all__ = ["load_pattern", "validate_pattern", "pattern_stats"]
+from ..errors import InputError
 
-
-def load_pattern(path, size: int | None = None) -> torch.Tensor:
-    """Read a pattern image as (1, 1, H, W) float in [0, 1]; see :func:`tilegen_mi.maps.photo.load_pattern`.
-
-    8/16-bit grey or RGB PNG/JPG/EXR; non-square images are centre-cropped with a warning; ``size`` resizes.
-
-    Raises:
-        FileNotFoundError: the file does not exist.
-        ValueError: the file is not a readable image.
-    """
-    from ..maps.photo import load_pattern as _load
-
-    return _load(path, size=size)
+__all__ = ["validate_pattern", "pattern_stats"]
 
 
 def pattern_stats(pattern: torch.Tensor) -> dict:
@@ -48,27 +33,27 @@ def validate_pattern(cls: str, pattern: torch.Tensor, name: str = "pattern") -> 
         name: used in error messages (e.g. the file name).
 
     Raises:
-        ValueError: with the reason and the fix (e.g. an inverted tile pattern).
+        InputError: with the reason and the fix (e.g. an inverted tile pattern).
     """
     if not torch.isfinite(pattern).all():
-        raise ValueError(f"{name}: pattern contains NaN or Inf")
+        raise InputError(f"{name}: pattern contains NaN or Inf")
     st = pattern_stats(pattern)
     if st["min"] < -1e-4 or st["max"] > 1 + 1e-4:
-        raise ValueError(f"{name}: pattern values must lie in [0, 1], got [{st['min']:.3g}, {st['max']:.3g}]")
+        raise InputError(f"{name}: pattern values must lie in [0, 1], got [{st['min']:.3g}, {st['max']:.3g}]")
     if cls == "tile":
         if st["binary_fraction"] < 0.85:
-            raise ValueError(f"{name}: a tile pattern must be (near-)binary, 1 = brick, 0 = grout; only "
+            raise InputError(f"{name}: a tile pattern must be (near-)binary, 1 = brick, 0 = grout; only "
                              f"{100 * st['binary_fraction']:.0f}% of pixels are near 0 or 1")
         if st["mean"] < 0.5:
-            raise ValueError(f"{name}: mean {st['mean']:.2f}: the pattern looks inverted (bricks must be 1, "
+            raise InputError(f"{name}: mean {st['mean']:.2f}: the pattern looks inverted (bricks must be 1, "
                              f"grout 0); use 1 - pattern")
         if st["mean"] > 0.995:
-            raise ValueError(f"{name}: the pattern has no grout (all ones); draw the grout lines as 0")
+            raise InputError(f"{name}: the pattern has no grout (all ones); draw the grout lines as 0")
     elif cls == "leather":
         if not 0.6 <= st["median"] <= 0.98:
             hint = " (it looks inverted: use 1 - pattern)" if st["median"] < 0.4 else ""
-            raise ValueError(f"{name}: a leather crease map has a light background (about 0.9) and dark folds; "
+            raise InputError(f"{name}: a leather crease map has a light background (about 0.9) and dark folds; "
                              f"median is {st['median']:.2f}{hint}")
     else:
-        raise ValueError(f"class {cls!r} takes no pattern (only tile and leather are conditional)")
+        raise InputError(f"class {cls!r} takes no pattern (only tile and leather are conditional)")
     return st

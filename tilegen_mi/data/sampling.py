@@ -6,11 +6,13 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 import torch
 
-from ..classes import CLASSES, CONDITIONAL_CLASSES, get_class, num_channels
+from ..classes import CLASSES, CONDITIONAL_CLASSES, get_class, height_scale_for
+from ..errors import InputError
 from ..maps.material import Material
-from .procedural import generate, height_scale_for
+from .augment import augment as augment_sample
+from .materials import generate
 
-__all__ = ["sample_material", "sample_batch", "sample_generator", "sample_dict", "num_channels"]
+__all__ = ["sample_material", "sample_batch", "sample_generator", "sample_dict"]
 
 
 def _class_index(cls: str) -> int:
@@ -27,7 +29,7 @@ def sample_generator(cls: str, seed: int, stream: int = 0) -> torch.Generator:
 
 
 def sample_dict(cls: str, seed: int, res: int = 128) -> dict:
-    """The raw generator output for one sample (see :mod:`tilegen_mi.data.procedural`)."""
+    """The raw generator output for one sample (see :mod:`tilegen_mi.data.materials`)."""
     return generate(cls, sample_generator(cls, seed), int(res))
 
 
@@ -55,9 +57,9 @@ def sample_material(cls: str, seed: int, res: int = 128, pattern_mode: str = "bi
         parameters) and the (1, 1, H, W) pattern in [0, 1] for conditional classes, else ``None``.
     """
     if pattern_mode not in ("binary", "color"):
-        raise ValueError(f"pattern_mode must be 'binary' or 'color', got {pattern_mode!r}")
+        raise InputError(f"pattern_mode must be 'binary' or 'color', got {pattern_mode!r}")
     if pattern_mode == "color" and cls != "tile":
-        raise ValueError("pattern_mode='color' is only defined for the tile class")
+        raise InputError("pattern_mode='color' is only defined for the tile class")
     d = sample_dict(cls, seed, res)
     mat = Material(
         albedo=d["albedo"][None], height=d["height"][None], roughness=d["roughness"][None],
@@ -92,14 +94,14 @@ def sample_batch(cls: str, seeds: Sequence[int] | Iterable[int] | torch.Generato
     """
     if isinstance(seeds, torch.Generator):
         if batch is None:
-            raise ValueError("sample_batch: give batch=N when seeds is a torch.Generator")
+            raise InputError("sample_batch: give batch=N when seeds is a torch.Generator")
         seeds = torch.randint(0, 2 ** 62, (int(batch),), generator=seeds).tolist()
     elif seeds is None:
-        raise ValueError("sample_batch: give a list of seeds or a torch.Generator")
+        raise InputError("sample_batch: give a list of seeds or a torch.Generator")
     else:
         seeds = [int(s) for s in seeds]
         if batch is not None and batch != len(seeds):
-            raise ValueError(f"sample_batch: batch={batch} but {len(seeds)} seeds were given")
+            raise InputError(f"sample_batch: batch={batch} but {len(seeds)} seeds were given")
     maps, pats = [], []
     for s in seeds:
         d = sample_dict(cls, s, res)
@@ -108,9 +110,7 @@ def sample_batch(cls: str, seeds: Sequence[int] | Iterable[int] | torch.Generato
         if cls in CONDITIONAL_CLASSES:
             p = d["color_pattern"] if pattern_mode == "color" else d["pattern"]
         if augment:
-            from .augment import augment as _aug
-
-            m, p = _aug(cls, m, p, sample_generator(cls, s, stream=1))
+            m, p = augment_sample(cls, m, p, sample_generator(cls, s, stream=1))
         maps.append(m)
         pats.append(p)
     maps_t = torch.stack(maps)

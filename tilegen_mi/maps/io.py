@@ -1,5 +1,4 @@
-"""Material folders on disk, readable unchanged by other tools, plus image I/O (re-exported from
-:mod:`tilegen_mi.maps.photo`).
+"""Material folders on disk, readable unchanged by other tools (single images: :mod:`tilegen_mi.maps.images`).
 
 A material folder written by :func:`save_material` holds:
 
@@ -30,11 +29,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..classes import CLASSES
+from ..errors import InputError, InputFileNotFound
 from ..util import atomic_path, progress
 from .color import linear_to_srgb, srgb_to_linear
-from .material import CLASSES, Material
-from .photo import (center_crop, decode_image, encode_png, list_images, load_image, load_pattern, load_photo,
-                    quantize, read_exr, resize, save_image, write_exr)
+from .exr import read_exr, write_exr
+from .images import load_image, quantize
+from .material import Material
+from .png import encode_png
 
 FORMAT = "tilegen_mi.material"
 FORMAT_VERSION = 1
@@ -144,9 +146,9 @@ def material_info(material: Material, normal_convention: str = "gl", extra_meta:
 def _guard_target(out_dir: Path) -> None:
     """Refuse to replace something that is not a material folder (it would be deleted)."""
     if out_dir.is_symlink() or (out_dir.exists() and not out_dir.is_dir()):
-        raise ValueError(f"{out_dir}: exists and is not a folder; choose another output path or remove it.")
+        raise InputError(f"{out_dir}: exists and is not a folder; choose another output path or remove it.")
     if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / META_FILE).is_file():
-        raise ValueError(f"{out_dir}: is a non-empty folder without {META_FILE}, not a material folder; "
+        raise InputError(f"{out_dir}: is a non-empty folder without {META_FILE}, not a material folder; "
                          f"refusing to replace it. Choose a new or empty folder.")
 
 
@@ -166,7 +168,8 @@ def save_material(material: Material, out_dir: str | os.PathLike, normal_convent
         The folder path.
 
     Raises:
-        ValueError: batch size != 1, maps with NaN or outside [0, 1], a bad convention, or an unsafe target.
+        ValueError: batch size != 1, or maps with NaN or outside [0, 1].
+        InputError: a bad convention, or an unsafe target.
     """
     out_dir = Path(out_dir)
     if not isinstance(material, Material):
@@ -175,7 +178,7 @@ def save_material(material: Material, out_dir: str | os.PathLike, normal_convent
         raise ValueError(f"save_material writes one material, got a batch of {material.batch}; use "
                          f"save_materials(material, '{out_dir}_{{:03d}}') or save material[i].")
     if normal_convention not in ("gl", "dx"):
-        raise ValueError(f"normal_convention must be 'gl' or 'dx', got {normal_convention!r}")
+        raise InputError(f"normal_convention must be 'gl' or 'dx', got {normal_convention!r}")
     material.validate(f"save_material({out_dir})")
     _guard_target(out_dir)
     mat = material.detach().to("cpu")
@@ -220,7 +223,7 @@ def save_materials(material: Material, out_dir_pattern: str, start: int = 0, **k
         out_dir_pattern = out_dir_pattern + "_{:03d}"
     names = [out_dir_pattern.format(start + i) for i in range(material.batch)]
     if len(set(names)) != len(names):
-        raise ValueError(f"out_dir_pattern {out_dir_pattern!r} gives the same folder twice; use e.g. '..._{{:03d}}'")
+        raise InputError(f"out_dir_pattern {out_dir_pattern!r} gives the same folder twice; use e.g. '..._{{:03d}}'")
     out = []
     b = material.batch
     scale = material.height_scale
@@ -247,15 +250,15 @@ def read_material_info(path: str | os.PathLike) -> dict:
     try:
         info = json.loads(f.read_text())
     except (OSError, ValueError) as e:
-        raise ValueError(f"{f}: not valid JSON ({e}); fix or delete it (the maps are read without it).") from None
+        raise InputError(f"{f}: not valid JSON ({e}); fix or delete it (the maps are read without it).") from None
     if not isinstance(info, dict):
-        raise ValueError(f"{f}: expected a JSON object, got {type(info).__name__}")
+        raise InputError(f"{f}: expected a JSON object, got {type(info).__name__}")
     return info
 
 
 def _load_png_map(path: Path, mode: str) -> torch.Tensor:
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: missing from the material folder; re-save the material or restore "
+        raise InputFileNotFound(f"{path}: missing from the material folder; re-save the material or restore "
                                 f"the file.")
     return load_image(path, mode, crop="none")
 
@@ -274,18 +277,18 @@ def load_material(path: str | os.PathLike, prefer: str = "exr", device=None) -> 
         warning when the JSON is missing).
 
     Raises:
-        FileNotFoundError: the folder or a required map is missing.
-        ValueError: unreadable files, maps of different sizes, or an unknown class.
+        InputFileNotFound: the folder or a required map is missing.
+        InputError: unreadable files, maps of different sizes, or an unknown class.
     """
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no such material folder; write one with `tilegen generate`/"
+        raise InputFileNotFound(f"{path}: no such material folder; write one with `tilegen generate`/"
                                 f"`tilegen capture` or save_material().")
     if not path.is_dir():
-        raise ValueError(f"{path}: is a file; load_material expects a material folder (with albedo.png, "
+        raise InputError(f"{path}: is a file; load_material expects a material folder (with albedo.png, "
                          f"height.png, roughness.png, ...).")
     if prefer not in ("exr", "png"):
-        raise ValueError(f"prefer must be 'exr' or 'png', got {prefer!r}")
+        raise InputError(f"prefer must be 'exr' or 'png', got {prefer!r}")
     info = read_material_info(path)
     if not info:
         warnings.warn(f"{path}: no {META_FILE}; assuming height_scale={DEFAULT_HEIGHT_SCALE} and no class.",
@@ -293,14 +296,14 @@ def load_material(path: str | os.PathLike, prefer: str = "exr", device=None) -> 
     scale = float(info.get("height_scale", DEFAULT_HEIGHT_SCALE))
     cls = info.get("class")
     if cls is not None and cls not in CLASSES:
-        raise ValueError(f"{path / META_FILE}: unknown class {cls!r}; expected one of {CLASSES} or null.")
+        raise InputError(f"{path / META_FILE}: unknown class {cls!r}; expected one of {CLASSES} or null.")
     exr_path = path / EXR_FILE
     if prefer == "exr" and exr_path.is_file():
         ch, _ = read_exr(exr_path)
         need = ["albedo.R", "albedo.G", "albedo.B", "height", "roughness"]
         missing = [c for c in need if c not in ch]
         if missing:
-            raise ValueError(f"{exr_path}: missing channel(s) {missing} (has {sorted(ch)}); re-save the material "
+            raise InputError(f"{exr_path}: missing channel(s) {missing} (has {sorted(ch)}); re-save the material "
                              f"or pass prefer='png'.")
         t = lambda *names: torch.from_numpy(np.stack([ch[n] for n in names], 0)).unsqueeze(0)
         albedo, height, rough = t("albedo.R", "albedo.G", "albedo.B"), t("height"), t("roughness")
@@ -312,12 +315,12 @@ def load_material(path: str | os.PathLike, prefer: str = "exr", device=None) -> 
         mp = path / MAP_FILES["metallic"]
         metal = _load_png_map(mp, "gray") if mp.is_file() else None
         if metal is None and info.get("has_metallic"):
-            raise FileNotFoundError(f"{mp}: missing, but {META_FILE} says the material has a metallic map; "
+            raise InputFileNotFound(f"{mp}: missing, but {META_FILE} says the material has a metallic map; "
                                     f"restore it or re-save the material.")
     sizes = {k: tuple(v.shape[-2:]) for k, v in
              {"albedo": albedo, "height": height, "roughness": rough, "metallic": metal}.items() if v is not None}
     if len(set(sizes.values())) != 1:
-        raise ValueError(f"{path}: maps have different sizes {sizes}; re-save them at one resolution.")
+        raise InputError(f"{path}: maps have different sizes {sizes}; re-save them at one resolution.")
     meta = dict(info.get("meta") or {})
     meta.setdefault("loaded_from", str(path))
     mat = Material(albedo=albedo.float(), height=height.float(), roughness=rough.float(),
@@ -334,5 +337,4 @@ def is_material_dir(path: str | os.PathLike) -> bool:
 
 
 __all__ = ["save_material", "save_materials", "load_material", "read_material_info", "material_info",
-           "is_material_dir", "load_image", "load_photo", "load_pattern", "save_image", "decode_image",
-           "read_exr", "write_exr", "resize", "center_crop", "list_images", "MAP_FILES", "EXR_FILE", "META_FILE"]
+           "is_material_dir", "MAP_FILES", "EXR_FILE", "META_FILE", "DEFAULT_HEIGHT_SCALE"]

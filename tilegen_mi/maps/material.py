@@ -7,7 +7,8 @@ from typing import Optional
 import torch
 import torch.nn.functional as F
 
-from ..classes import CLASSES, CONDITIONAL_CLASSES  # noqa: F401  (re-exported for callers)
+from ..classes import CLASSES
+from ..periodic import shift_periodic
 
 
 def height_to_normal(height: torch.Tensor, scale: float | torch.Tensor = 10.0, convention: str = "gl") -> torch.Tensor:
@@ -28,8 +29,8 @@ def height_to_normal(height: torch.Tensor, scale: float | torch.Tensor = 10.0, c
     _check_bchw(height, 1, "height")
     if convention not in ("gl", "dx"):
         raise ValueError(f"normal convention must be 'gl' or 'dx', got {convention!r}")
-    dx = (torch.roll(height, 1, dims=3) - torch.roll(height, -1, dims=3)) * 0.5
-    dy = (torch.roll(height, 1, dims=2) - torch.roll(height, -1, dims=2)) * 0.5
+    dx = (shift_periodic(height, 0, 1) - shift_periodic(height, 0, -1)) * 0.5
+    dy = (shift_periodic(height, 1, 0) - shift_periodic(height, -1, 0)) * 0.5
     if isinstance(scale, torch.Tensor) and scale.ndim > 0:
         scale = scale.reshape(-1, 1, 1, 1)
     ny = -scale * dy if convention == "gl" else scale * dy
@@ -73,15 +74,16 @@ class Material:
         _check_bchw(self.roughness, 1, "roughness")
         if self.metallic is not None:
             _check_bchw(self.metallic, 1, "metallic")
-        shapes = {tuple(t.shape[-2:]) for t in self._maps().values()}
-        batches = {t.shape[0] for t in self._maps().values()}
+        shapes = {tuple(t.shape[-2:]) for t in self.maps().values()}
+        batches = {t.shape[0] for t in self.maps().values()}
         if len(shapes) != 1 or len(batches) != 1:
-            raise ValueError(f"maps disagree in size: { {k: tuple(v.shape) for k, v in self._maps().items()} }")
+            raise ValueError(f"maps disagree in size: { {k: tuple(v.shape) for k, v in self.maps().items()} }")
         if self.material_class is not None and self.material_class not in CLASSES:
             raise ValueError(f"unknown material class {self.material_class!r}; expected one of {CLASSES}")
 
     # -- basic properties ------------------------------------------------------------------------
-    def _maps(self) -> dict:
+    def maps(self) -> dict:
+        """The map tensors by name: albedo, height, roughness (and metallic when present)."""
         d = {"albedo": self.albedo, "height": self.height, "roughness": self.roughness}
         if self.metallic is not None:
             d["metallic"] = self.metallic
@@ -113,7 +115,7 @@ class Material:
 
     def map_tensors(self, fn) -> "Material":
         """Apply ``fn`` to every map tensor (e.g. roll, crop, to(device))."""
-        kw = {k: fn(v) for k, v in self._maps().items()}
+        kw = {k: fn(v) for k, v in self.maps().items()}
         return replace(self, **kw)
 
     def to(self, *a, **k) -> "Material":
@@ -127,7 +129,7 @@ class Material:
 
     def roll(self, dy: int, dx: int) -> "Material":
         """Circular shift by (dy, dx) pixels (the material is periodic, so this is lossless)."""
-        return self.map_tensors(lambda t: torch.roll(t, (dy, dx), dims=(2, 3)))
+        return self.map_tensors(lambda t: shift_periodic(t, dy, dx))
 
     def tile(self, ny: int, nx: int | None = None) -> "Material":
         """Repeat the maps ny x nx times (exactly seamless for a tileable material)."""
@@ -149,7 +151,7 @@ class Material:
 
     def stack_channels(self) -> torch.Tensor:
         """(B, C, H, W) with channels [albedo(3), height, roughness(, metallic)] in [0, 1]."""
-        return torch.cat(list(self._maps().values()), dim=1)
+        return torch.cat(list(self.maps().values()), dim=1)
 
     @classmethod
     def from_channels(cls, x: torch.Tensor, **kw) -> "Material":
@@ -172,7 +174,7 @@ class Material:
 
     def validate(self, name: str = "material") -> "Material":
         """Raise ValueError if any map has NaN/Inf or leaves [0, 1]."""
-        for k, v in self._maps().items():
+        for k, v in self.maps().items():
             if not torch.isfinite(v).all():
                 raise ValueError(f"{name}: map '{k}' contains NaN or Inf")
             lo, hi = float(v.min()), float(v.max())

@@ -13,6 +13,7 @@ Mitsuba itself is imported only when a Mitsuba renderer is created.
 """
 from __future__ import annotations
 
+from ..errors import InputError
 from .builtin import FLASH_INTENSITY, PLANE_SIZE, FlashRenderer, plane_points, render_flash, shade
 from .mitsuba import TEXTURE_ROLES, MitsubaRenderer, render_tiled
 
@@ -31,7 +32,7 @@ def get_renderer(name: str = "builtin", **kw):
         return FlashRenderer(**kw)
     if name == "mitsuba":
         return MitsubaRenderer(**kw)
-    raise ValueError(f"unknown renderer {name!r}; expected one of {RENDERERS}")
+    raise InputError(f"unknown renderer {name!r}; expected one of {RENDERERS}")
 
 
 __all__ = ["render_flash", "FlashRenderer", "shade", "plane_points", "FLASH_INTENSITY", "PLANE_SIZE",

@@ -29,6 +29,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..errors import InputError
 from ..maps.material import Material
 
 Vec3 = Union[Sequence[float], torch.Tensor]
@@ -104,7 +105,7 @@ def shade(normal: torch.Tensor, albedo: torch.Tensor, roughness: torch.Tensor, m
         (B, 3, H, W) ``f * max(n.l, 0)``; zero where the camera or light is below the shading normal.
     """
     if geometry not in GEOMETRY_TERMS:
-        raise ValueError(f"geometry must be one of {GEOMETRY_TERMS}, got {geometry!r}")
+        raise InputError(f"geometry must be one of {GEOMETRY_TERMS}, got {geometry!r}")
     n_l = _dot(normal, wl)
     n_v = _dot(normal, wi)
     active = (n_l > 0) & (n_v > 0)
@@ -191,7 +192,7 @@ class FlashRenderer(nn.Module):
                  min_alpha: float = MIN_ALPHA):
         super().__init__()
         if geometry not in GEOMETRY_TERMS:
-            raise ValueError(f"geometry must be one of {GEOMETRY_TERMS}, got {geometry!r}")
+            raise InputError(f"geometry must be one of {GEOMETRY_TERMS}, got {geometry!r}")
         self.register_buffer("light_pos", torch.as_tensor(light_pos, dtype=torch.float32).clone())
         self.register_buffer("camera_pos", torch.as_tensor(camera_pos, dtype=torch.float32).clone())
         self.register_buffer("light_intensity", torch.as_tensor(light_intensity, dtype=torch.float32).clone())

@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from ..errors import InputError, SceneError
+
 
 def add_arguments(p) -> None:
     p.add_argument("material", help="material folder (albedo/height/roughness[/metallic] maps + material.json)")
@@ -40,7 +42,7 @@ def _parse_sets(items) -> dict:
     out = {}
     for it in items:
         if "=" not in it:
-            raise ValueError(f"--set expects NAME=VALUE, got {it!r}")
+            raise InputError(f"--set expects NAME=VALUE, got {it!r}")
         k, v = it.split("=", 1)
         out[k.strip()] = v.strip()
     return out
@@ -49,15 +51,15 @@ def _parse_sets(items) -> dict:
 def run(args) -> int:
     import torch
 
-    from ..maps.io import load_material, save_image
-    from .mitsuba import resolve_scene, scene_defaults
+    from ..maps import load_material, save_image
+    from .scenes import resolve_scene, scene_defaults
 
     torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
     out = Path(args.out)
     if out.suffix.lower() not in (".exr", ".png", ".jpg", ".jpeg"):
-        raise ValueError(f"--out {out}: use a .exr, .png or .jpg file name")
+        raise InputError(f"--out {out}: use a .exr, .png or .jpg file name")
     if args.tile < 1:
-        raise ValueError(f"--tile must be >= 1, got {args.tile}")
+        raise InputError(f"--tile must be >= 1, got {args.tile}")
     material = load_material(args.material)
     if args.height_scale is not None:
         material = material.replace(height_scale=float(args.height_scale))
@@ -82,14 +84,14 @@ def run(args) -> int:
             for name, value in (("light", args.light), ("bsdf", args.bsdf)):
                 if value is not None:
                     if name not in declared:
-                        raise ValueError(f"scene {scene} declares no '{name}' parameter; edit the XML instead")
+                        raise SceneError(f"scene {scene} declares no '{name}' parameter; edit the XML instead")
                     params[name] = value
             if "tile" in declared:
                 params.setdefault("tile", str(args.tile))
                 if "wrap" in declared and args.tile > 1:
                     params.setdefault("wrap", "repeat")
             elif args.tile > 1:
-                raise ValueError(f"scene {scene} declares no 'tile' parameter; use --scene preview")
+                raise SceneError(f"scene {scene} declares no 'tile' parameter; use --scene preview")
             r = MitsubaRenderer(scene, res=res, spp=args.spp, integrator=args.integrator, seed=args.seed, **params)
             img = r(material, seed=args.seed, light_scale=args.light_scale)
     dt = time.perf_counter() - t0

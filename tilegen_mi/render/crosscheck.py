@@ -108,7 +108,7 @@ def gradient_check(res: int = 64, spp: int = 16, seed: int = 0, integrator: str 
     r = MitsubaRenderer("flash", res=res, spp=spp, integrator=integrator, filter=filter)
 
     def grads(render):
-        leaves = {k: v.detach().clone().requires_grad_(True) for k, v in base._maps().items()}
+        leaves = {k: v.detach().clone().requires_grad_(True) for k, v in base.maps().items()}
         hs = torch.tensor(float(base.height_scale), requires_grad=True)
         ls = torch.tensor(1.0, requires_grad=True)
         m = base.replace(height_scale=hs, **leaves)

@@ -7,20 +7,20 @@ back to every torch map, to ``height_scale`` (the normal map is derived in torch
 Which texture gets which map is decided by the texture's parameter name (the last component of its
 ``mi.traverse`` key before ``.data``), see :data:`TEXTURE_ROLES` and ``docs/scenes.md``. Texture data are
 passed in Mitsuba's bitmap layout: (H, W, C) float32, row 0 = top of the image (the scenes' ``to_uv``
-transform flips v, so row 0 appears at the top of the rendered plane).
+transform flips v, so row 0 appears at the top of the rendered plane). Scene files, placeholders and the
+sky are :mod:`tilegen_mi.render.scenes`.
 """
 from __future__ import annotations
 
-import math
-import os
-import xml.etree.ElementTree as ET
-from pathlib import Path
-
-import numpy as np
 import torch
 
+from ..backend import mitsuba, on_variant_set
+from ..errors import InputError, SceneError
 from ..maps.material import Material
-from ..util import atomic_path, scenes_dir
+from .mitsuba_bsdf import register as register_bsdf
+from .scenes import resolve_scene, scene_defaults, scene_text, sky_envmap_path
+
+on_variant_set(register_bsdf)  # lambert_ggx exists in every variant the package sets
 
 # parameter name in the scene -> (map role, channels)
 TEXTURE_ROLES: dict[str, tuple[str, int]] = {
@@ -42,135 +42,8 @@ albedo/base_color/reflectance/diffuse_reflectance/specular_reflectance <- linear
 roughness <- roughness; alpha/alpha_u/alpha_v <- max(roughness^2, 1e-3); metallic <- metallic (0 when absent);
 normalmap <- (n + 1)/2 of the OpenGL tangent-space normal; height <- height in [0, 1]."""
 
-BUILTIN_SCENES = ("flash", "preview")
 INTEGRATORS = ("direct", "prb", "path", "direct_projective", "prb_projective")
 MIN_ALPHA = 1e-3
-_AUTO_PARAMS = ("res", "spp", "integrator", "envmap")
-
-
-# ------------------------------------------------------------------------------------------------
-# files: scene lookup, placeholder textures, procedural sky
-# ------------------------------------------------------------------------------------------------
-def cache_dir() -> Path:
-    """Writable cache folder for generated assets: ``$TILEGEN_CACHE`` or ``~/.cache/tilegen_mi``."""
-    env = os.environ.get("TILEGEN_CACHE")
-    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "tilegen_mi"
-    base.mkdir(parents=True, exist_ok=True)
-    return base
-
-
-def resolve_scene(scene: str | os.PathLike | None) -> Path:
-    """``None``/``"flash"`` -> scenes/flash.xml, ``"preview"`` -> scenes/preview.xml, else a file path."""
-    if scene is None:
-        scene = "flash"
-    s = str(scene)
-    if s in BUILTIN_SCENES:
-        path = scenes_dir() / f"{s}.xml"
-    else:
-        path = Path(s).expanduser()
-    if not path.is_file():
-        raise FileNotFoundError(f"scene file {path} not found; pass one of {BUILTIN_SCENES} or an XML path")
-    return path.resolve()
-
-
-def scene_defaults(path: str | os.PathLike) -> dict[str, str]:
-    """The ``<default name=... value=...>`` parameters declared at the top of a scene file."""
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as e:
-        raise ValueError(f"scene file {path} is not valid XML: {e}") from e
-    return {d.get("name"): d.get("value") for d in root.findall("default") if d.get("name")}
-
-
-def _scene_text(path: Path, params: dict[str, str], depth: int = 0) -> str:
-    """Text of a scene and (recursively) of the files it includes, with ``$name`` substituted."""
-    text = path.read_text(errors="replace")
-    if depth > 8:
-        return text
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError:
-        return text
-    for inc in root.iter("include"):
-        fn = inc.get("filename") or ""
-        for k, v in params.items():
-            fn = fn.replace(f"${k}", str(v))
-        p = (path.parent / fn)
-        if p.is_file():
-            text += "\n" + _scene_text(p, params, depth + 1)
-    return text
-
-
-def write_placeholder_textures(folder: str | os.PathLike) -> list[Path]:
-    """Write the 4x4 float EXR placeholders the bundled scenes reference (neutral grey material).
-
-    Files: albedo.exr (RGB 0.5), roughness.exr (0.5), alpha.exr (0.25), metallic.exr (0), normal.exr (flat,
-    encoded (0.5, 0.5, 1)), height.exr (0.5). Returns the written paths.
-    """
-    mi = _mi()
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    arrays = {
-        "albedo": np.full((4, 4, 3), 0.5, np.float32),
-        "roughness": np.full((4, 4, 1), 0.5, np.float32),
-        "alpha": np.full((4, 4, 1), 0.25, np.float32),
-        "metallic": np.zeros((4, 4, 1), np.float32),
-        "normal": np.tile(np.array([0.5, 0.5, 1.0], np.float32), (4, 4, 1)),
-        "height": np.full((4, 4, 1), 0.5, np.float32),
-    }
-    out = []
-    for name, a in arrays.items():
-        path = folder / f"{name}.exr"
-        with atomic_path(path) as tmp:
-            mi.Bitmap(a).write(str(tmp))  # synchronous write (async EXR writes can hang later reads)
-        out.append(path)
-    return out
-
-
-def procedural_sky(width: int = 256, height: int = 128, sun_elevation_deg: float = 50.0, sun_u: float = 0.3,
-                   sun_sigma_deg: float = 3.0, sun_fraction: float = 0.5) -> np.ndarray:
-    """A latitude-longitude HDR sky in Mitsuba's ``envmap`` convention (+y = zenith, row 0 = zenith).
-
-    Blue-to-white gradient above the horizon, dark ground below, and a Gaussian sun carrying
-    ``sun_fraction`` of the irradiance. Normalised so that the irradiance on a +y-facing plane is pi
-    (a white Lambertian plane facing the zenith renders as 1).
-
-    Returns:
-        (height, width, 3) float32 linear radiance.
-    """
-    v = (np.arange(height) + 0.5) / height
-    u = (np.arange(width) + 0.5) / width
-    theta = v * np.pi                                   # from +y
-    phi = u * 2 * np.pi
-    th, ph = np.meshgrid(theta, phi, indexing="ij")
-    d = np.stack([np.sin(th) * np.sin(ph), np.cos(th), -np.sin(th) * np.cos(ph)], -1)  # envmap.cpp mapping
-    elev = np.pi / 2 - th
-    zenith = np.array([0.25, 0.45, 1.0], np.float32)
-    horizon = np.array([1.0, 0.97, 0.92], np.float32)
-    ground = np.array([0.12, 0.11, 0.10], np.float32)
-    t = np.sqrt(np.clip(np.sin(elev), 0, 1))[..., None]
-    sky = np.where(elev[..., None] > 0, horizon * (1 - t) + zenith * t, ground)
-    se, sp = math.radians(sun_elevation_deg), sun_u * 2 * math.pi
-    st = math.pi / 2 - se
-    sd = np.array([math.sin(st) * math.sin(sp), math.cos(st), -math.sin(st) * math.cos(sp)])
-    ang = np.arccos(np.clip(d @ sd, -1, 1))
-    sun = np.exp(-0.5 * (ang / math.radians(sun_sigma_deg)) ** 2)[..., None] * np.array([1.0, 0.95, 0.85])
-    domega = (np.sin(th) * (np.pi / height) * (2 * np.pi / width))[..., None]
-    cos_up = np.clip(d[..., 1], 0, None)[..., None]
-    e_sky = (sky * cos_up * domega).sum((0, 1)).mean()
-    e_sun = (sun * cos_up * domega).sum((0, 1)).mean()
-    img = sky * ((1 - sun_fraction) / e_sky) + sun * (sun_fraction / e_sun)
-    return (img * np.pi).astype(np.float32)
-
-
-def sky_envmap_path(width: int = 256, height: int = 128) -> Path:
-    """Path of the procedural sky EXR in :func:`cache_dir`, written on first use."""
-    path = cache_dir() / f"sky_v1_{width}x{height}.exr"
-    if not path.is_file():
-        mi = _mi()
-        with atomic_path(path) as tmp:
-            mi.Bitmap(procedural_sky(width, height)).write(str(tmp))
-    return path
 
 
 # ------------------------------------------------------------------------------------------------
@@ -226,8 +99,6 @@ def _seed_pair(seed: int, index: int) -> tuple[int, int]:
 
 
 def _mi(variant: str | None = None):
-    from ..backend import mitsuba
-
     return mitsuba(variant)
 
 
@@ -267,10 +138,10 @@ class MitsubaRenderer:
         self.scene_path = resolve_scene(scene)
         self.res = None if res is None else int(res)
         if self.res is not None and self.res < 1:
-            raise ValueError(f"res must be positive, got {res}")
+            raise InputError(f"res must be positive, got {res}")
         self.spp = int(spp)
         if self.spp < 1:
-            raise ValueError(f"spp must be >= 1, got {spp}")
+            raise InputError(f"spp must be >= 1, got {spp}")
         self.seed = int(seed)
         self.max_depth = int(max_depth)
         self._calls = 0
@@ -278,7 +149,7 @@ class MitsubaRenderer:
         try:
             self.scene = self.mi.load_file(str(self.scene_path), **self.scene_params)
         except Exception as e:  # Mitsuba raises RuntimeError with the parser's message
-            raise ValueError(f"cannot load scene {self.scene_path} with {self.scene_params}: {e}") from e
+            raise SceneError(f"cannot load scene {self.scene_path} with {self.scene_params}: {e}") from e
         self.integrator = self._make_integrator(integrator)
         self.params = self.mi.traverse(self.scene)
         self.texture_keys: dict[str, tuple[str, int]] = {}
@@ -295,7 +166,7 @@ class MitsubaRenderer:
             elif k.endswith("film.size"):
                 film_keys.append(k)
         if not self.texture_keys:
-            raise ValueError(
+            raise SceneError(
                 f"scene {self.scene_path} has no bitmap textures named {sorted(TEXTURE_ROLES)}; "
                 "see docs/scenes.md for the names a scene must use")
         self.film_key = film_keys[0] if film_keys else None
@@ -310,7 +181,7 @@ class MitsubaRenderer:
         declared = scene_defaults(self.scene_path)
         unknown = [k for k in given if k not in declared]
         if unknown:
-            raise ValueError(f"scene {self.scene_path.name} declares no parameter(s) {unknown}; "
+            raise SceneError(f"scene {self.scene_path.name} declares no parameter(s) {unknown}; "
                              f"declared: {sorted(declared)}")
         args = {k: str(v) for k, v in given.items()}
         auto = {}
@@ -325,9 +196,9 @@ class MitsubaRenderer:
             lf = self.scene_path.parent / "lights" / f"{light}.xml"
             if "$light" in self.scene_path.read_text() and not lf.is_file():
                 have = sorted(p.stem for p in (self.scene_path.parent / "lights").glob("*.xml"))
-                raise ValueError(f"unknown light {light!r}: {lf} does not exist (available: {have})")
+                raise InputError(f"unknown light {light!r}: {lf} does not exist (available: {have})")
         merged = {**declared, **auto, **args}
-        text = _scene_text(self.scene_path, merged)
+        text = scene_text(self.scene_path, merged)
         if "envmap" in declared and "envmap" not in args and "$envmap" in text:
             auto["envmap"] = str(sky_envmap_path())
         for k in list(auto):
@@ -342,10 +213,10 @@ class MitsubaRenderer:
         if isinstance(integrator, dict):
             return mi.load_dict(integrator)
         if integrator == "prb_basic":
-            raise ValueError("integrator 'prb_basic' renders black with point lights and gives zero gradients; "
+            raise InputError("integrator 'prb_basic' renders black with point lights and gives zero gradients; "
                              "use 'direct' or 'prb'")
         if integrator not in INTEGRATORS:
-            raise ValueError(f"unknown integrator {integrator!r}; expected one of {INTEGRATORS}, a dict or an "
+            raise InputError(f"unknown integrator {integrator!r}; expected one of {INTEGRATORS}, a dict or an "
                              "mi.Integrator")
         if integrator == "direct":
             all_delta = all(mi.has_flag(e.flags(), mi.EmitterFlags.Delta) for e in self.scene.emitters())
@@ -356,7 +227,7 @@ class MitsubaRenderer:
 
     def _set_film(self, size_wh: tuple[int, int]) -> None:
         if self.film_key is None:
-            raise ValueError(f"scene {self.scene_path} has no film size parameter; cannot change the resolution")
+            raise SceneError(f"scene {self.scene_path} has no film size parameter; cannot change the resolution")
         self.params[self.film_key] = self.mi.ScalarVector2u(int(size_wh[0]), int(size_wh[1]))
         self.params.update()
         self._film_size = tuple(int(v) for v in size_wh)
@@ -452,7 +323,7 @@ def render_tiled(material: Material, n: int = 2, res: int = 512, spp: int = 16, 
     """
     n = int(n)
     if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
+        raise InputError(f"n must be >= 1, got {n}")
     key = (n, int(res), int(spp), integrator, tuple(sorted((k, str(v)) for k, v in scene_params.items())))
     r = _TILED_CACHE.get(key)
     if r is None:
@@ -462,16 +333,4 @@ def render_tiled(material: Material, n: int = 2, res: int = 512, spp: int = 16, 
     return r(material, seed=seed, light_scale=light_scale)
 
 
-def available_lights(scene=None) -> list[str]:
-    """Names of the light files next to a scene (``lights/*.xml``)."""
-    return sorted(p.stem for p in (resolve_scene(scene).parent / "lights").glob("*.xml"))
-
-
-def available_bsdfs(scene=None) -> list[str]:
-    """Names of the material model files next to a scene (``bsdfs/*.xml``)."""
-    return sorted(p.stem for p in (resolve_scene(scene).parent / "bsdfs").glob("*.xml"))
-
-
-__all__ = ["MitsubaRenderer", "render_tiled", "TEXTURE_ROLES", "check_texture", "to_hwc", "procedural_sky",
-           "sky_envmap_path", "write_placeholder_textures", "resolve_scene", "scene_defaults", "cache_dir",
-           "available_lights", "available_bsdfs"]
+__all__ = ["MitsubaRenderer", "render_tiled", "TEXTURE_ROLES", "INTEGRATORS", "check_texture", "to_hwc"]

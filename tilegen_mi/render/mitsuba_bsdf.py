@@ -16,7 +16,8 @@ XML usage (textures are usually nested in a ``normalmap`` BSDF)::
         <string name="geometry" value="smith_ggx"/>  <!-- optional: smith_ggx | schlick -->
     </bsdf>
 
-:func:`register` must run after every ``mi.set_variant`` (``tilegen_mi.backend.mitsuba`` does it).
+:func:`register` must run after every ``mi.set_variant``; :mod:`tilegen_mi.render.mitsuba` hooks it into
+``tilegen_mi.backend.mitsuba`` (:func:`tilegen_mi.backend.on_variant_set`).
 """
 from __future__ import annotations
 
