@@ -1,6 +1,7 @@
 """Training loop: smoke test, checkpoint round trip, bit-exact resume, option handling, CLI."""
 import argparse
 import dataclasses
+import dataclasses
 import json
 import math
 
@@ -249,3 +250,38 @@ def test_options_json_round_trip_keeps_keys_and_order():
     del old["phase_align"]  # a run folder of an older version
     back = T.TrainingOptions.from_json(old)
     assert back.phase_align is True and back.to_json()["some_future_key"] == 3
+
+
+def test_diverging_run_keeps_its_last_good_checkpoint(tmp_path):
+    """A non-finite step is never saved: the run folder keeps a finite, resumable checkpoint (and the previous
+    one), and the error names the step and the fix."""
+    from tilegen_mi.errors import TrainingDiverged
+    from tilegen_mi.training.trainer import non_finite
+
+    opts = _opts("stone")
+    _, out = _run(tmp_path, "div", opts, 4)
+    _run(tmp_path, "div", opts, 6, resume=True)  # a second save: the first becomes checkpoint_prev
+    assert (out / "checkpoint_prev.safetensors").is_file()
+    before = (out / "checkpoint.safetensors").read_bytes()
+    with pytest.raises(TrainingDiverged, match=r"non-finite .* at iteration \d+.*--lr"):
+        _run(tmp_path, "div", dataclasses.replace(opts, lr=1e12), 40, resume=True)
+    assert (out / "checkpoint.safetensors").read_bytes() == before
+    t, meta = load_tensors(out / "checkpoint.safetensors")
+    assert not non_finite(t) and meta["iteration"] == 6
+    last, _ = _run(tmp_path, "div", opts, 8, resume=True)  # still resumable
+    assert last["iteration"] == 8
+
+
+def test_resume_skips_a_poisoned_checkpoint(tmp_path, capsys):
+    from tilegen_mi.nets.checkpoint import save_tensors
+
+    opts = _opts("stone")
+    _run(tmp_path, "poison", opts, 2)
+    _, out = _run(tmp_path, "poison", opts, 4, resume=True)
+    t, meta = load_tensors(out / "checkpoint.safetensors")
+    k = next(k for k in t if k.startswith("G_ema.") and t[k].is_floating_point())
+    t[k] = torch.full_like(t[k], float("nan"))
+    save_tensors(out / "checkpoint.safetensors", t, meta)  # what older versions wrote after a NaN step
+    last, _ = _run(tmp_path, "poison", opts, 5, resume=True)
+    assert last["iteration"] == 5  # continued from checkpoint_prev (iteration 2)
+    assert "non-finite" in capsys.readouterr().err

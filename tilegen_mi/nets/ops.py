@@ -152,9 +152,10 @@ class ModulatedConv2d(nn.Module):
             x = upsample2x(x)
         x = x * styles[:, :, None, None]
         y = F.conv2d(circular_pad(x, self.pad), weight)
-        if self.demodulate:
-            d = (weight.square().sum(dim=(2, 3))[None] * styles.square()[:, None, :]).sum(dim=2)  # (B, out)
-            y = y * torch.rsqrt(d + 1e-8)[:, :, None, None]
+        if self.demodulate:  # in float32 also under bf16 autocast (a sum of squares over in_ch * k * k terms)
+            s2 = styles.float().square()
+            d = (weight.float().square().sum(dim=(2, 3))[None] * s2[:, None, :]).sum(dim=2)  # (B, out)
+            y = y * torch.rsqrt(d + 1e-8)[:, :, None, None].to(y.dtype)
         return y
 
 

@@ -50,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--channel-max", type=int, help=f"maximum channels {_d('channel_max')}")
     p.add_argument("--start-res", type=int, help="start grid size at the training res (default res/4, "
                                                  "unconditional res/16)")
+    p.add_argument("--precision", choices=("bf16", "fp32"),
+                   help=f"bf16: convolutions in bfloat16 under autocast (fp32 weights, R1 and demodulation; "
+                        f"AMX/AVX-512-BF16 CPUs and recent GPUs run it 1.5-2x faster); fp32 {_d('precision')}")
     p.add_argument("--threads", type=int, help=f"torch CPU threads {_d('threads')}")
     p.add_argument("--device", help=f"torch device: auto (CUDA when available, else CPU), cpu, cuda:0 "
                                     f"{_d('device')}")

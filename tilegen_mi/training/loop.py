@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from ..errors import OutputError
+from ..errors import OutputError, TrainingDiverged
 from ..util import progress, write_json
 from .bank import MapBank, build_bank
 from .distributed import setup
@@ -84,6 +84,7 @@ def train(opts: TrainingOptions, out: Path, resume: bool = False, max_iters: int
     t_snap = time.time()
     t_log, n_log = time.time(), trainer.nimg
     last, acc = {}, {}
+    diverged, saved = False, {"it": trainer.it}
     bar = progress(total=total_nimg, desc=f"train {opts.material_class}", unit="img", disable=quiet or None)
     bar.update(trainer.nimg)
     try:
@@ -96,7 +97,11 @@ def train(opts: TrainingOptions, out: Path, resume: bool = False, max_iters: int
             bar.update(opts.batch * world)
             for k, v in stats.items():
                 if not math.isfinite(v):
-                    raise FloatingPointError(f"non-finite {k} = {v} at iteration {trainer.it}")
+                    kept = (f"keeps its checkpoint of iteration {saved['it']}"
+                            if (out / "checkpoint.safetensors").is_file() else "has no checkpoint yet")
+                    raise TrainingDiverged(
+                        f"non-finite {k} = {v} at iteration {trainer.it}: the step was not saved and {out} {kept}; "
+                        f"resume with a lower --lr (this run: {opts.lr:g}) or a higher --r1-gamma")
             last = stats
             for k, v in stats.items():
                 acc.setdefault(k, []).append(v)
@@ -108,11 +113,15 @@ def train(opts: TrainingOptions, out: Path, resume: bool = False, max_iters: int
                 acc = {}
             if rank == 0 and time.time() - t_snap > opts.snap_min * 60:
                 trainer.save(out)
+                saved["it"] = trainer.it
                 trainer.sample_sheet(out / "samples" / f"sheet_{trainer.nimg // 1000:06d}k.png")
                 t_snap = time.time()
+    except TrainingDiverged:
+        diverged = True
+        raise
     finally:
         bar.close()
-        if rank == 0:
+        if rank == 0 and not diverged:
             trainer.save(out)
             try:
                 trainer.sample_sheet(out / "samples" / "latest.png")

@@ -19,7 +19,10 @@ from typing import Optional
 from ..classes import get_class
 from ..errors import InputError, InputFileNotFound
 
-__all__ = ["TrainingOptions", "RESUME_OVERRIDABLE", "RESUME_RECIPE", "OPTION_NAMES", "COMMAND_LINE", "default",
+#: Arithmetic of a training step (see :class:`TrainingOptions.precision`).
+PRECISIONS = ("bf16", "fp32")
+
+__all__ = ["PRECISIONS", "TrainingOptions", "RESUME_OVERRIDABLE", "RESUME_RECIPE", "OPTION_NAMES", "COMMAND_LINE", "default",
            "resolve_options", "load_options"]
 
 
@@ -55,6 +58,8 @@ class TrainingOptions:
     device: str = "auto"             # auto (CUDA when available, else CPU), cpu, cuda:0, ...
     mismatch_weight: float = 0.0     # conditional models: matching-aware D term (0 = off)
     phase_align: bool = True         # conditional models: phase-aligned generator (L_shift identically 0)
+    precision: str = "bf16"          # bf16: autocast convolutions to bfloat16 (fp32 master weights, fp32 R1
+    #                                  passes and demodulation); fp32: everything in float32
     # set when the run is created (from the class registry and the data source)
     material_class: Optional[str] = None
     data: Optional[str] = None
@@ -104,6 +109,8 @@ class TrainingOptions:
             positive("minutes", self.minutes)
         if self.res < 16 or self.res & (self.res - 1):
             raise InputError(f"--res must be a power of two >= 16 (16, 32, 64, 128, ...), got {self.res}")
+        if self.precision not in PRECISIONS:
+            raise InputError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if self.threads is None or self.threads < 1:
             raise InputError(f"--threads must be at least 1, got {self.threads!r}")
         if self.material_class is not None:
@@ -139,7 +146,7 @@ OPTION_NAMES = tuple(f.name for f in dataclasses.fields(TrainingOptions) if f.na
 # the options given on the command line (the rest are set when the run is created)
 COMMAND_LINE = OPTION_NAMES[:OPTION_NAMES.index("material_class")]
 # options that may be changed when resuming (schedule only; everything else comes from options.json)
-RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "device")
+RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "device", "precision")
 # loss weights may also be changed on resume; the run then follows the new recipe from that iteration on
 # (recorded in options.json under recipe_changes)
 RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight")

@@ -17,7 +17,9 @@ and D configs, optimiser and RNG layouts, material class. ``G_ema.safetensors`` 
 from __future__ import annotations
 
 import copy
+import os
 import random
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from ..classes import get_class
+from ..errors import TrainingDiverged
 from ..nets import DiscriminatorConfig, GeneratorConfig, TileDiscriminator, TileGenerator
 from ..nets.checkpoint import (load_tensors, optimizer_from_tensors, optimizer_to_tensors, prefixed,
                                rng_from_tensors, rng_to_tensors, save_generator, save_tensors, unprefixed)
@@ -33,7 +36,7 @@ from .bank import MapBank
 from .distributed import allreduce_grads, broadcast_params, resolve_device
 from .options import TrainingOptions
 
-__all__ = ["Trainer", "build_models", "CHECKPOINT_FORMAT"]
+__all__ = ["Trainer", "build_models", "non_finite", "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = "tilegen_mi.train.v1"
 
@@ -51,6 +54,11 @@ def build_models(opts: TrainingOptions, height_scale: float):
     dcfg = DiscriminatorConfig(res=opts.res, in_channels=opts.out_channels + int(opts.conditional),
                                channel_base=opts.channel_base, channel_max=opts.channel_max)
     return TileGenerator(gcfg), TileDiscriminator(dcfg)
+
+
+def non_finite(tensors: dict) -> list:
+    """Names of the floating-point tensors in ``tensors`` that hold a NaN or an infinity."""
+    return [k for k, v in tensors.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
 
 
 class Trainer:
@@ -87,6 +95,12 @@ class Trainer:
         return self.opts.r1_every / (self.opts.r1_every + 1)
 
     # -- helpers ------------------------------------------------------------------------------
+    def autocast(self, enabled: bool = True):
+        """The arithmetic context of a forward pass: bf16 autocast for ``precision="bf16"`` (convolutions and
+        matrix products in bfloat16, float32 master weights), else plain float32."""
+        on = enabled and self.opts.precision == "bf16"
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=on)
+
     def _noise(self, b):
         return [torch.randn(b, *s, generator=self.gen).to(self.device) for s in self.G.noise_shapes(self.opts.res)]
 
@@ -120,8 +134,8 @@ class Trainer:
         b = real.shape[0]
         G.requires_grad_(False)
         D.requires_grad_(True)
-        with torch.no_grad():
-            fake = self._gen(b, pat)
+        with torch.no_grad(), self.autocast():
+            fake = self._gen(b, pat).float()
         f_maps, f_pat = self._joint_roll(fake, pat)
         r_maps, r_pat = self._joint_roll(real, pat)
         do_r1 = o.r1_every > 0 and self.it % o.r1_every == 0
@@ -129,13 +143,16 @@ class Trainer:
             r_maps = r_maps.detach().requires_grad_(True)
             if r_pat is not None:
                 r_pat = r_pat.detach().requires_grad_(True)
-        logits_f = D(f_maps, f_pat)
-        logits_r = D(r_maps, r_pat)
+        with self.autocast():
+            logits_f = D(f_maps, f_pat).float()
+        with self.autocast(enabled=not do_r1):  # the R1 pass (and its double backward) stays in float32
+            logits_r = D(r_maps, r_pat).float()
         loss_d = F.softplus(logits_f).mean() + F.softplus(-logits_r).mean()
         stats["loss_D"] = float(loss_d.detach())
         if o.conditional and o.mismatch_weight > 0 and b > 1:
             # matching-aware D: real maps with another item's pattern are fake
-            logits_m = D(r_maps.detach(), torch.roll(r_pat, 1, dims=0).detach())
+            with self.autocast():
+                logits_m = D(r_maps.detach(), torch.roll(r_pat, 1, dims=0).detach()).float()
             loss_m = F.softplus(logits_m).mean()
             loss_d = loss_d + o.mismatch_weight * loss_m
             stats["D_mismatch"] = float(logits_m.detach().mean())
@@ -157,12 +174,14 @@ class Trainer:
         b = o.batch
         G.requires_grad_(True)
         D.requires_grad_(False)
-        fake = self._gen(b, pat)
-        f_maps, f_pat = self._joint_roll(fake, pat)
-        loss_g = F.softplus(-D(f_maps, f_pat)).mean()
+        with self.autocast():
+            fake = self._gen(b, pat)
+            f_maps, f_pat = self._joint_roll(fake, pat)
+            loss_g = F.softplus(-D(f_maps, f_pat).float()).mean()
         stats["loss_G"] = float(loss_g.detach())
         if o.conditional and o.shift_weight > 0 and self.it % o.shift_every == 0 and not G.phase_aligned:
-            l_shift = self.shift_loss(pat)
+            with self.autocast():
+                l_shift = self.shift_loss(pat)
             loss_g = loss_g + l_shift * o.shift_weight * o.shift_every
             stats["L_shift"] = float(l_shift.detach())
         self.optG.zero_grad(set_to_none=True)
@@ -216,16 +235,51 @@ class Trainer:
         return t, meta
 
     def save(self, out: Path):
-        """Write ``checkpoint.safetensors`` and ``G_ema.safetensors`` (each with its ``.json``) to ``out``."""
+        """Write ``checkpoint.safetensors`` and ``G_ema.safetensors`` (each with its ``.json``) to ``out``.
+
+        The checkpoint it replaces is kept as ``checkpoint_prev.safetensors``. A state holding a non-finite
+        tensor is never written (:class:`~tilegen_mi.errors.TrainingDiverged`), so the folder always keeps
+        the last good checkpoint.
+        """
         t, meta = self.state()
-        save_tensors(out / "checkpoint.safetensors", t, meta)
+        bad = non_finite(t)
+        if bad:
+            raise TrainingDiverged(
+                f"the training state at iteration {self.it} holds non-finite values ({len(bad)} tensors, e.g. "
+                f"{bad[0]}); not saved, {out} keeps its last good checkpoint: resume with a lower --lr or a "
+                f"higher --r1-gamma")
+        ck = out / "checkpoint.safetensors"
+        if ck.is_file():
+            for suffix in (".safetensors", ".json"):
+                src = ck.with_suffix(suffix)
+                if src.is_file():
+                    os.replace(src, out / f"checkpoint_prev{suffix}")
+        save_tensors(ck, t, meta)
         save_generator(out / "G_ema.safetensors", self.G_ema,
                        {"kimg": self.nimg / 1000, "iteration": self.it, "training": self.opts.to_json(),
                         "w_avg_tracked": True})
 
     def load(self, out: Path):
-        """Continue from ``out/checkpoint.safetensors``; a learning rate changed on resume takes effect."""
+        """Continue from ``out/checkpoint.safetensors``; a learning rate changed on resume takes effect.
+
+        A checkpoint holding non-finite tensors (written by an older version after a diverging step) is
+        skipped with a notice in favour of ``checkpoint_prev.safetensors``.
+        """
         t, meta = load_tensors(out / "checkpoint.safetensors")
+        bad = non_finite(t)
+        if bad:
+            prev = out / "checkpoint_prev.safetensors"
+            if not prev.is_file() or non_finite(load_tensors(prev)[0]):
+                raise TrainingDiverged(f"{out / 'checkpoint.safetensors'} holds non-finite values ({len(bad)} "
+                                       f"tensors) and there is no good checkpoint_prev.safetensors: start a new "
+                                       f"run (another --out)")
+            print(f"tilegen train: note: {out / 'checkpoint.safetensors'} holds non-finite values; resuming from "
+                  f"{prev.name} instead", file=sys.stderr)
+            t, meta = load_tensors(prev)
+        self.load_state(t, meta)
+
+    def load_state(self, t: dict, meta: dict):
+        """Restore models, optimisers, RNG and progress from checkpoint tensors and metadata."""
         self.G.load_state_dict(unprefixed("G", t))
         self.G_ema.load_state_dict(unprefixed("G_ema", t))
         self.D.load_state_dict(unprefixed("D", t))
