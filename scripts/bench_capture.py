@@ -29,28 +29,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from tilegen_mi.util import parse_seeds, progress  # noqa: E402
-
-
-def generator_for(cls: str, gdir: str | None):
-    from tilegen_mi.nets import load_generator
-
-    if gdir is None:
-        return load_generator(cls)
-    d = Path(gdir)
-    for cand in (d / f"{cls}.safetensors", d / cls / "G_ema.safetensors", d / cls):
-        if cand.exists():
-            return load_generator(str(cand))
-    raise FileNotFoundError(f"no generator for {cls!r} under {d} ({cls}.safetensors or {cls}/G_ema.safetensors)")
+from tilegen_mi.util import parse_seeds, progress
 
 
 def map_stats(mat, n: int) -> dict:
@@ -64,10 +48,10 @@ def map_stats(mat, n: int) -> dict:
 
 def compare(cap, gt, renderers: dict, n: int) -> dict:
     """Alignment-free comparison of a captured material with the ground truth."""
-    from tilegen_mi.capture.features import get_extractor, style_distance
-    from tilegen_mi.tiling import seam_ratio
     from tilegen_mi.capture.target import flash_falloff, highlight_leakage
+    from tilegen_mi.features import get_extractor, style_distance
     from tilegen_mi.maps.color import tonemap
+    from tilegen_mi.tiling import seam_ratio
 
     ex = get_extractor()
     win = cap.map_tensors(lambda t: t[..., :n, :n])
@@ -127,7 +111,7 @@ def aggregate(rows: list[dict], lights: list[str], novel: list[str]) -> dict:
 
 
 def run_bench(args) -> dict:
-    from tilegen_mi.capture.optimize import CaptureOptions, capture
+    from tilegen_mi.capture import CaptureOptions, capture, class_generator
     from tilegen_mi.capture.target import photo_like_target
     from tilegen_mi.render import get_renderer
 
@@ -143,12 +127,12 @@ def run_bench(args) -> dict:
     jobs = [(c, s, m) for c in classes for s in seeds for m in methods]
     for cls, seed, method in progress(jobs, desc="bench capture", disable=False):
         if method == "gan" and cls not in gens:
-            gens[cls] = generator_for(cls, args.generator_dir)
+            gens[cls] = class_generator(cls, args.generator_dir)
         tgt = photo_like_target(cls, seed, res=n)
         opts = CaptureOptions(method=method, steps=args.steps, size=n, renderer=args.renderer, seed=seed,
                               progress=False)
         t0 = time.perf_counter()
-        G = gens[cls][0] if method == "gan" else None
+        G = gens[cls] if method == "gan" else None
         res = capture(tgt.photo, cls, pattern=tgt.pattern if method == "gan" else None, generator=G, options=opts)
         row = {"class": cls, "seed": seed, "method": method, "seconds": time.perf_counter() - t0,
                "final": res.final, "height_scale": res.height_scale, "light_scale": res.light_scale,
@@ -160,7 +144,7 @@ def run_bench(args) -> dict:
             write_outputs(res, Path(args.out) / f"{cls}_{seed}_{method}", tiled=False,
                           inputs={"photo": f"synthetic {cls} seed {seed}"},
                           extra_materials={"ground_truth": tgt.material}, extra={"bench": row})
-    gen_info = {c: g[1].get("path") for c, g in gens.items()}
+    gen_info = {c: g.source["path"] for c, g in gens.items()}
     return {"settings": {"classes": classes, "seeds": seeds, "methods": methods, "lights": lights,
                          "novel_lights": novel, "size": n, "steps": args.steps, "renderer": args.renderer,
                          "generators": gen_info, "threads": torch.get_num_threads()},
@@ -169,12 +153,12 @@ def run_bench(args) -> dict:
 
 def run_timing(args) -> dict:
     """Seconds per capture step at 256^2 with Mitsuba and the built-in renderer, measured in one run."""
-    from tilegen_mi.capture.optimize import CaptureOptions, capture
+    from tilegen_mi.capture import CaptureOptions, capture, class_generator
     from tilegen_mi.capture.target import photo_like_target
 
-    G, meta = generator_for("tile", args.generator_dir)
+    G = class_generator("tile", args.generator_dir)
     tgt = photo_like_target("tile", 900000, res=256)
-    out = {"size": 256, "steps": args.timing_steps, "generator": meta.get("path"),
+    out = {"size": 256, "steps": args.timing_steps, "generator": G.source["path"],
            "threads": torch.get_num_threads()}
     for method in ("gan", "pixel"):
         for r in ("mitsuba", "builtin"):

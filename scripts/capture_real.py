@@ -8,7 +8,7 @@ capture folder under ``--out`` (report.html etc.; these contain the photo, so ke
 repository) and is checked for:
 
 * finishing (no error, finite maps);
-* exact tileability: :func:`~tilegen_mi.capture.optimize.periodicity_error` (the generator fed 2x2-tiled
+* exact tileability: :func:`~tilegen_mi.capture.loop.periodicity_error` (the generator fed 2x2-tiled
   inputs must reproduce the 2x2-tiled maps; ``tileable`` = error < 1e-4), plus the seam score of
   ``../shared/tools/seam.py`` (independent of this package; about 1.2 or less for an exact tile) on the
   captured albedo, height and roughness PNGs, and the package's own
@@ -35,10 +35,9 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from tilegen_mi.util import progress
 
-from tilegen_mi.util import progress  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 PHOTOS = ROOT.parent / "shared" / "data" / "photos"
 SEAM_TOOL = ROOT.parent / "shared" / "tools" / "seam.py"
@@ -84,14 +83,12 @@ def main(argv=None) -> int:
     if not man_path.is_file():
         print(f"photos not found at {args.photos}; nothing to capture", file=sys.stderr)
         return 0
-    from bench_capture import generator_for
-
-    from tilegen_mi.capture.optimize import CaptureOptions, capture, load_inputs
-    from tilegen_mi.tiling import seam_ratio
+    from tilegen_mi.capture import CaptureOptions, capture, class_generator, load_inputs
     from tilegen_mi.capture.report import contact_sheet, write_outputs
     from tilegen_mi.maps.color import tonemap
-    from tilegen_mi.maps.photo import resize
+    from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
+    from tilegen_mi.tiling import seam_ratio
 
     manifest = json.loads(man_path.read_text())
     classes = [c.strip() for c in args.classes.split(",") if c.strip()]
@@ -111,7 +108,7 @@ def main(argv=None) -> int:
     for e, pat in progress(todo, desc="real captures", disable=False):
         cls = e["class"]
         if cls not in gens:
-            gens[cls] = generator_for(cls, args.generator_dir)
+            gens[cls] = class_generator(cls, args.generator_dir)
         name = Path(e["photo"]).stem
         photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
                                            None if pat is None else args.photos / pat, size=args.size,
@@ -120,7 +117,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         row = {"class": cls, "photo": e["photo"], "pattern": pat}
         try:
-            res = capture(photo, cls, pattern=pattern, generator=gens[cls][0], options=opts)
+            res = capture(photo, cls, pattern=pattern, generator=gens[cls], options=opts)
         except Exception as exc:  # reported, the run goes on
             row.update(finished=False, error=f"{type(exc).__name__}: {exc}")
             rows.append(row)
@@ -166,7 +163,7 @@ def main(argv=None) -> int:
                         "max_seam_tool": max((max(r["seam_tool"].values()) for r in done if r.get("seam_tool")),
                                              default=None)}
     result = {"settings": {"size": args.size, "steps": args.steps, "renderer": args.renderer,
-                           "generators": {c: g[1].get("path") for c, g in gens.items()}},
+                           "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}
     if args.json:
         print(json.dumps(result, indent=1))

@@ -188,7 +188,7 @@ _EXTRACTOR = {}
 
 def filterbank_features(maps: torch.Tensor, height_scale: float) -> torch.Tensor:
     """(N, D) pooled filterbank features of the flash render and of each map shown as a display image."""
-    from tilegen_mi.capture.features import get_extractor
+    from tilegen_mi.features import get_extractor
     from tilegen_mi.maps.material import Material
     from tilegen_mi.render import render_flash
 

@@ -3,7 +3,7 @@
 
 Every photo of ``../shared/data/photos`` (manifest order) is resized to ``--res`` and split into two
 non-overlapping halves (left/right, and separately top/bottom). For each half, all other halves of all
-photos are ranked by :func:`tilegen_mi.capture.features.style_distance`; a hit is when the nearest one is
+photos are ranked by :func:`tilegen_mi.features.style_distance`; a hit is when the nearest one is
 the other half of the same photo. Reports top-1 retrieval per extractor and split, plus the time of one
 style-loss forward+backward at 256^2 (ratios measured in this run).
 
@@ -25,13 +25,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
+
+from tilegen_mi import features as feat
+from tilegen_mi.maps.resample import center_crop, resize
+from tilegen_mi.util import progress
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from tilegen_mi.capture import features as feat  # noqa: E402
-from tilegen_mi.util import progress  # noqa: E402
 
 PHOTOS = ROOT.parent / "shared" / "data" / "photos"
 #: Photos that show the same physical sample (visibly the same wall or sheet, shot twice). The strict
@@ -48,11 +47,8 @@ def read_photo(path: Path, res: int) -> torch.Tensor:
 
     with Image.open(path) as im:
         a = np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0
-    t = torch.from_numpy(a).permute(2, 0, 1)[None]
-    h, w = t.shape[-2:]
-    s = min(h, w)
-    t = t[..., (h - s) // 2:(h - s) // 2 + s, (w - s) // 2:(w - s) // 2 + s]
-    return F.interpolate(t, size=(res, res), mode="bilinear", align_corners=False, antialias=True).clamp(0, 1)
+    t = center_crop(torch.from_numpy(a).permute(2, 0, 1)[None])
+    return resize(t, res, "bilinear").clamp(0, 1)
 
 
 def halves(img: torch.Tensor, split: str) -> tuple[torch.Tensor, torch.Tensor]:

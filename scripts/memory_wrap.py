@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
@@ -62,7 +61,8 @@ def main(argv=None) -> int:
     with torch.no_grad():
         target = render_flash(smooth_test_material(args.res, seed=1))
     init = smooth_test_material(args.res, seed=2)
-    logits = {k: torch.logit(v.clamp(0.02, 0.98)).requires_grad_(True) for k, v in init._maps().items()}
+    maps = {k: getattr(init, k) for k in ("albedo", "height", "roughness", "metallic") if getattr(init, k) is not None}
+    logits = {k: torch.logit(v.clamp(0.02, 0.98)).requires_grad_(True) for k, v in maps.items()}
     hs = torch.tensor(float(init.height_scale), requires_grad=True)
     ls = torch.tensor(1.0, requires_grad=True)
     opt = torch.optim.Adam([*logits.values(), hs, ls], lr=0.01)

@@ -4,7 +4,7 @@
 For every class c, ``--samples`` procedural materials are rendered with the built-in flash renderer
 (the paper's co-located flash geometry, ``tonemap`` = gamma 2.2 display) and compared with every real photo
 of every class k listed in ``../shared/data/photos/manifest.json`` under the Gram-matrix style distance of
-:func:`tilegen_mi.capture.features.style_distance` (the extractor capture uses, ``get_extractor()``).
+:func:`tilegen_mi.features.style_distance` (the extractor capture uses, ``get_extractor()``).
 The result is a 4x4 table ``D[c][k]`` = mean distance of class-c renders to class-k photos; the check
 passes when every row is smallest on its diagonal (samples are closest to photos of their own class).
 
@@ -20,16 +20,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from tilegen_mi.classes import CLASSES
 
-from tilegen_mi.maps.material import CLASSES  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def photo_root() -> Path:
@@ -38,7 +36,7 @@ def photo_root() -> Path:
 
 def load_photos(root: Path, res: int) -> dict[str, list[tuple[str, torch.Tensor]]]:
     """Real photos per class as (name, (1, 3, res, res) display-encoded [0, 1])."""
-    from tilegen_mi.maps.photo import load_photo
+    from tilegen_mi.maps import load_photo
 
     man = json.loads((root / "manifest.json").read_text())
     out: dict = {c: [] for c in CLASSES}
@@ -68,7 +66,7 @@ def render_samples(cls: str, n: int, res: int, seed: int) -> torch.Tensor:
 
 
 def grams(imgs: torch.Tensor, extractor, batch: int = 4) -> torch.Tensor:
-    from tilegen_mi.capture.features import style_features
+    from tilegen_mi.features import style_features
 
     out = []
     with torch.no_grad():
@@ -98,7 +96,7 @@ def main(argv=None) -> int:
         res = {"skipped": f"{root} not present"}
         print(json.dumps(res) if args.json else res["skipped"])
         return 0
-    from tilegen_mi.capture.features import get_extractor
+    from tilegen_mi.features import get_extractor
 
     t0 = time.time()
     ext = get_extractor(args.extractor)

@@ -7,8 +7,9 @@ import torch
 
 from tilegen_mi.tiling import seam_ratio
 
-from tilegen_mi.capture import optimize as opt
+from tilegen_mi import capture as opt
 from tilegen_mi.capture.target import flash_falloff, highlight_leakage, photo_like_target
+from tilegen_mi.errors import CaptureDiverged
 from tilegen_mi.maps.io import save_image
 from tilegen_mi.nets import GeneratorConfig, TileGenerator, save_generator
 
@@ -152,7 +153,7 @@ def test_nan_rolls_back_and_halves_lr(stone_G, stone_target):
 
 
 def test_persistent_nan_stops_with_clear_error(stone_G, stone_target):
-    with pytest.raises(opt.CaptureDiverged, match="diverged"):
+    with pytest.raises(CaptureDiverged, match="diverged"):
         opt.capture(stone_target.photo, "stone", generator=stone_G, steps=10, size=SIZE,
                     renderer=_NaNRenderer(range(100)), progress=False, embed_steps=2, max_rollbacks=2)
 
@@ -226,6 +227,35 @@ def test_cli_capture_end_to_end(files, tmp_path, capsys):
     rc = main(["capture", str(files / "photo.png"), "--class", "tile", "--generator", str(files / "tile.safetensors"),
                "--size", str(SIZE), "--steps", "1", "--out", str(tmp_path / "nopat")])
     assert rc == 2 and "--pattern" in capsys.readouterr().err and not (tmp_path / "nopat").exists()
+
+
+def test_cli_bad_option_or_divergence_is_one_error_line(files, tmp_path, capsys, monkeypatch):
+    from tilegen_mi.capture import loop
+    from tilegen_mi.cli import main
+
+    base = ["capture", str(files / "photo.png"), "--class", "stone", "--generator", str(files / "stone.safetensors"),
+            "--size", str(SIZE), "--renderer", "builtin", "--init", "random"]
+    rc = main(base + ["--steps", "-1", "--out", str(tmp_path / "bad")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("tilegen capture: error: steps must be >= 0")
+    monkeypatch.setattr(loop, "make_renderer", lambda options, res: _NaNRenderer(range(100)))
+    rc = main(base + ["--steps", "6", "--out", str(tmp_path / "nan")])
+    err = [e for e in capsys.readouterr().err.strip().splitlines() if "error" in e]
+    assert rc == 2 and len(err) == 1 and err[0].startswith("tilegen capture: error: capture diverged")
+    assert not (tmp_path / "nan").exists()
+
+
+def test_run_json_records_the_generator_source(files, tmp_path, stone_target):
+    from tilegen_mi.capture import report
+    from tilegen_mi.nets import load_generator
+
+    G, _ = load_generator(files / "stone.safetensors")
+    assert G.source["path"] == str(files / "stone.safetensors") and len(G.source["sha256"]) == 64
+    res = opt.capture(stone_target.photo, "stone", generator=G, steps=1, size=SIZE, renderer="builtin",
+                      progress=False, init="mean")
+    report.write_outputs(res, tmp_path / "out", tiled=False)
+    rec = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert rec["generator"] == G.source and res.material.meta["generator"] == G.source["path"]
 
 
 def test_interrupted_capture_leaves_no_half_written_folder(files, tmp_path, monkeypatch, stone_G, stone_target):

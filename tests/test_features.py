@@ -4,7 +4,7 @@ import pickle
 import pytest
 import torch
 
-from tilegen_mi.capture import features as feat
+from tilegen_mi import features as feat
 
 
 @pytest.fixture(autouse=True)

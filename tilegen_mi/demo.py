@@ -16,46 +16,57 @@ import argparse
 import os
 import sys
 
-from .maps.material import CLASSES
+from .capture.options import METHODS, RENDERERS, CaptureOptions
+from .classes import CLASSES
+
+#: What the demo changes from :class:`~tilegen_mi.capture.options.CaptureOptions` (small and quick).
+DEMO_OPTIONS = {"steps": 200, "size": 128, "seed": 7}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = CaptureOptions(**DEMO_OPTIONS)
+    paper = CaptureOptions()
     p.add_argument("--class", dest="cls", default="tile", choices=CLASSES, help="material class (default tile)")
-    p.add_argument("--seed", type=int, default=7, help="seed of the synthetic photo and capture (default 7)")
-    p.add_argument("--steps", type=int, default=200, help="optimisation steps (default 200; paper 500)")
-    p.add_argument("--size", type=int, default=128, help="photo / render side (default 128; paper 256)")
-    p.add_argument("--renderer", choices=("mitsuba", "builtin"), default="mitsuba",
-                   help="renderer in the loop (default mitsuba)")
-    p.add_argument("--method", choices=("gan", "pixel"), default="gan", help="capture method (default gan)")
+    p.add_argument("--seed", type=int, default=d.seed,
+                   help=f"seed of the synthetic photo and capture (default {d.seed})")
+    p.add_argument("--steps", type=int, default=d.steps,
+                   help=f"optimisation steps (default {d.steps}; paper {paper.steps})")
+    p.add_argument("--size", type=int, default=d.size,
+                   help=f"photo / render side (default {d.size}; paper {paper.size})")
+    p.add_argument("--renderer", choices=RENDERERS, default=d.renderer,
+                   help=f"renderer in the loop (default {d.renderer})")
+    p.add_argument("--method", choices=METHODS, default=d.method, help=f"capture method (default {d.method})")
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     p.add_argument("--generator", default=None, help="generator file (default: the shipped model of --class)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
 
 
 def run(args) -> int:
+    from pathlib import Path
+
     import torch
 
-    from .capture.features import style_distance
-    from .capture.optimize import CaptureOptions, capture
-    from .capture.report import _guard_out, write_outputs
+    from .capture import capture
+    from .capture.report import guard_out, write_outputs
     from .capture.target import highlight_leakage, photo_like_target
+    from .features import get_extractor, style_distance
     from .maps.color import tonemap
-    from pathlib import Path
 
     if args.threads:
         torch.set_num_threads(int(args.threads))
+    opts = CaptureOptions(method=args.method, steps=args.steps, size=args.size, renderer=args.renderer,
+                          seed=args.seed).validate()
     out = Path(os.path.abspath(args.out))
-    _guard_out(out)
+    guard_out(out)
     G = None
     if args.method == "gan":
         from .nets import load_generator
 
-        G, gmeta = load_generator(args.generator or args.cls)
+        G, _ = load_generator(args.generator or args.cls)
     tgt = photo_like_target(args.cls, args.seed, res=args.size)
     print(f"demo: synthetic {args.cls} flash photo (seed {args.seed}, {args.size}x{args.size}, not tileable); "
           f"capturing with {args.method} + {args.renderer} for {args.steps} steps", file=sys.stderr)
-    opts = CaptureOptions(method=args.method, steps=args.steps, size=args.size, renderer=args.renderer,
-                          seed=args.seed)
+    ex = get_extractor(opts.extractor)
     res = capture(tgt.photo, args.cls, pattern=tgt.pattern, generator=G, options=opts)
     with torch.no_grad():
         from .render import get_renderer
@@ -64,8 +75,8 @@ def run(args) -> int:
         gt_img = tonemap(r(tgt.material, seed=1))
         cap_img = tonemap(r(res.material.map_tensors(lambda t: t[..., :args.size, :args.size]), seed=1,
                             light_scale=res.light_scale))
-        sd = float(style_distance(cap_img, gt_img, None))
-        sd_photo = float(style_distance(tgt.photo, gt_img, None))
+        sd = float(style_distance(cap_img, gt_img, ex))
+        sd_photo = float(style_distance(tgt.photo, gt_img, ex))
         colour = float((cap_img.mean((2, 3)) - gt_img.mean((2, 3))).abs().mean())
     summary = {"demo": {"class": args.cls, "seed": args.seed, "target": tgt.meta,
                         "style_distance_capture_vs_truth": sd, "style_distance_photo_vs_truth": sd_photo,

@@ -1,20 +1,32 @@
 """Capture: a tileable material from one flash photograph by inverse rendering (paper section 4).
 
-* :mod:`.features` — frozen feature extractors, Gram matrices and the style distance.
+* :mod:`.options` — :class:`CaptureOptions` (with ``validate``) and :class:`CaptureResult`.
+* :mod:`.inputs` — photo/pattern files to checked tensors (:func:`load_inputs`), the pattern-size rule.
+* :mod:`.params` — the two parametrisations: the generator's W+ and noise, or per-pixel maps.
 * :mod:`.losses` — the capture loss (style + 0.1 x L1 of 16x16 downsamples).
-* :mod:`.optimize` — :func:`capture` (GAN W+N method and the per-pixel baseline).
+* :mod:`.loop` — :func:`capture` (the optimisation), the embed initialisation, :func:`periodicity_error`.
 * :mod:`.target` — photo-like targets rendered from procedural materials.
-* :mod:`.report` — loss plot and ``report.html``.
+* :mod:`.report` — loss plot, ``report.html`` and the capture folder.
 * :mod:`.cli` — ``tilegen capture``.
+
+The style features are :mod:`tilegen_mi.features`.
 """
-from .features import gram_matrices, get_extractor, style_distance  # noqa: F401
+import importlib
 
-__all__ = ["get_extractor", "gram_matrices", "style_distance", "capture"]
+# public name -> module (loaded on first use: the capture loop pulls in the generator and the renderers)
+_PUBLIC = {
+    "CaptureOptions": "options", "CaptureResult": "options", "METHODS": "options", "INITS": "options",
+    "RENDERERS": "options", "CLASS_INIT": "options",
+    "load_inputs": "inputs", "check_inputs": "inputs", "pattern_multiple": "inputs",
+    "CaptureLoss": "losses",
+    "capture": "loop", "class_generator": "loop", "embed_neutral": "loop", "initial_height_scale": "loop",
+    "initial_ws": "loop", "make_renderer": "loop", "periodicity_error": "loop",
+}
+
+__all__ = sorted(_PUBLIC)
 
 
-def __getattr__(name):  # keep `import tilegen_mi.capture` light: the optimiser pulls in the renderers
-    if name in ("capture", "CaptureResult", "CaptureOptions"):
-        from . import optimize
-
-        return getattr(optimize, name)
-    raise AttributeError(name)
+def __getattr__(name):
+    if name in _PUBLIC:
+        return getattr(importlib.import_module(f"{__name__}.{_PUBLIC[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -3,6 +3,10 @@
 Both terms compare *display-encoded* images: ``tonemap(render)`` (clamp + gamma 2.2) against the photo's
 stored values. The style term ignores pixel alignment; the low-resolution L1 pins the global colour and the
 flash falloff / highlight layout.
+
+The downsample is antialiased bilinear (:func:`tilegen_mi.maps.resample.resize`, ``"bilinear"``), a per-cell
+mean. The reference resizes bilinearly without antialiasing, which at 512 -> 16 samples only a few pixels per
+cell; the antialiased filter averages each cell, so the term measures the local mean, not noise.
 """
 from __future__ import annotations
 
@@ -10,25 +14,14 @@ from typing import Sequence
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
-from .features import DEFAULT_SCALES, get_extractor, style_features
+from ..features import DEFAULT_SCALES, get_extractor, style_features
+from ..maps.resample import resize
 
 #: Weight of the low-resolution L1 term (paper: 0.1).
 L1_WEIGHT = 0.1
 #: Side of the downsampled images compared by the L1 term (paper: 16).
 L1_SIZE = 16
-
-
-def downsample(img: torch.Tensor, size: int = L1_SIZE) -> torch.Tensor:
-    """(B, C, H, W) -> (B, C, size, size) by antialiased bilinear resampling (a box-like average).
-
-    The reference resizes bilinearly without antialiasing, which at 512 -> 16 samples only a few pixels per
-    cell; the antialiased filter averages each cell, so the term measures the local mean, not noise.
-    """
-    if img.shape[-2:] == (size, size):
-        return img
-    return F.interpolate(img, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
 
 
 class CaptureLoss(nn.Module):
@@ -38,7 +31,7 @@ class CaptureLoss(nn.Module):
 
     Args:
         target: (1, 3, H, W) display-encoded photo in [0, 1].
-        extractor: feature extractor (default :func:`~tilegen_mi.capture.features.get_extractor`).
+        extractor: feature extractor (default :func:`tilegen_mi.features.get_extractor`).
         l1_weight: weight of the L1 term (0.1).
         l1_size: side of the downsampled images (16).
         scales: rescales for the Gram matrices.
@@ -62,13 +55,13 @@ class CaptureLoss(nn.Module):
         t = target.detach().float().clamp(0, 1)
         with torch.no_grad():
             self.register_buffer("target_grams", style_features(t, self.extractor, self.scales))
-            self.register_buffer("target_small", downsample(t, self.l1_size))
+            self.register_buffer("target_small", resize(t, self.l1_size, "bilinear"))
 
     def forward(self, img: torch.Tensor) -> dict[str, torch.Tensor]:
         g = style_features(img, self.extractor, self.scales)
         style = (g - self.target_grams).abs().mean(1)
-        l1 = (downsample(img, self.l1_size) - self.target_small).abs().mean((1, 2, 3))
+        l1 = (resize(img, self.l1_size, "bilinear") - self.target_small).abs().mean((1, 2, 3))
         return {"total": style + self.l1_weight * l1, "style": style, "l1": l1}
 
 
-__all__ = ["CaptureLoss", "downsample", "L1_WEIGHT", "L1_SIZE"]
+__all__ = ["CaptureLoss", "L1_WEIGHT", "L1_SIZE"]

@@ -26,6 +26,7 @@ from typing import Optional, Sequence
 
 import torch
 
+from ..errors import InputError
 from ..maps.color import tonemap
 from ..util import atomic_path
 
@@ -147,7 +148,7 @@ def versions() -> dict:
 
 def run_record(result, inputs: Optional[dict] = None, command: Optional[list] = None,
                extra: Optional[dict] = None) -> dict:
-    """The ``run.json`` content of a :class:`~tilegen_mi.capture.optimize.CaptureResult`."""
+    """The ``run.json`` content of a :class:`~tilegen_mi.capture.options.CaptureResult`."""
     from ..tiling import seam_ratio
 
     mat = result.material
@@ -170,7 +171,7 @@ def run_record(result, inputs: Optional[dict] = None, command: Optional[list] = 
         "timings": result.timings,
         "seam_ratio": {k: round(seam_ratio(v), 4) for k, v in maps.items()},
         "events": result.events,
-        "generator": (result.generator_meta or {}).get("path"),
+        "generator": result.generator,
         "history": [{k: (round(v, 6) if isinstance(v, float) else v) for k, v in r.items()} for r in result.history],
     }
     if extra:
@@ -254,11 +255,17 @@ The captured maps are in <a href="material/">material/</a>; all numbers are in <
 # ------------------------------------------------------------------------------------------------
 # the folder
 # ------------------------------------------------------------------------------------------------
-def _guard_out(out_dir: Path) -> None:
+def guard_out(out_dir: str | os.PathLike) -> None:
+    """Refuse an output folder that :func:`write_outputs` must not replace (call it before a long capture).
+
+    Raises:
+        InputError: ``out_dir`` is a link or a file, or a non-empty folder that is not a capture output.
+    """
+    out_dir = Path(out_dir)
     if out_dir.is_symlink() or (out_dir.exists() and not out_dir.is_dir()):
-        raise ValueError(f"{out_dir}: exists and is not a folder; choose another --out")
+        raise InputError(f"{out_dir}: exists and is not a folder; choose another --out")
     if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / RUN_FILE).is_file():
-        raise ValueError(f"{out_dir}: a non-empty folder that is not a capture output (no {RUN_FILE}); "
+        raise InputError(f"{out_dir}: a non-empty folder that is not a capture output (no {RUN_FILE}); "
                          f"refusing to replace it. Choose a new or empty --out folder.")
 
 
@@ -269,7 +276,7 @@ def write_outputs(result, out_dir: str | os.PathLike, inputs: Optional[dict] = N
     """Write the capture folder (see the module docstring) atomically and return its path.
 
     Args:
-        result: a :class:`~tilegen_mi.capture.optimize.CaptureResult`.
+        result: a :class:`~tilegen_mi.capture.options.CaptureResult`.
         out_dir: target folder; an existing capture folder (one with ``run.json``) is replaced once the new
             one is complete; any other non-empty folder is refused.
         inputs: photo/pattern provenance for ``run.json``.
@@ -279,14 +286,14 @@ def write_outputs(result, out_dir: str | os.PathLike, inputs: Optional[dict] = N
         extra_images: ``{file name: (1, C, H, W) display image}`` also saved and shown in the report.
 
     Raises:
-        ValueError: an unsafe ``out_dir``.
+        InputError: an unsafe ``out_dir`` (see :func:`guard_out`).
     """
     import time
 
     from ..maps.io import save_image, save_material
 
     out_dir = Path(out_dir)
-    _guard_out(out_dir)
+    guard_out(out_dir)
     t0 = time.perf_counter()
     record = run_record(result, inputs, command, extra)
     files: dict[str, str] = {}

@@ -21,6 +21,7 @@ from typing import Optional
 
 import torch
 
+from ..errors import InputError
 from ..maps.material import Material
 
 
@@ -73,9 +74,9 @@ def photo_like_target(cls: str, seed: int, res: int = 256, extent: float = 1.5,
     from ..render import render_flash
 
     if res < 16:
-        raise ValueError(f"res must be >= 16, got {res}")
+        raise InputError(f"res must be >= 16, got {res}")
     if extent < 1:
-        raise ValueError(f"extent must be >= 1, got {extent}")
+        raise InputError(f"extent must be >= 1, got {extent}")
     g = torch.Generator().manual_seed(int(seed) * 7919 + 17)
 
     def u(a, b, shape=()):

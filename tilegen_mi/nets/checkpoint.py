@@ -198,7 +198,8 @@ def load_generator(name_or_path: str | os.PathLike, device: str | torch.device =
 
     Returns:
         (G, meta): a frozen :class:`~tilegen_mi.nets.generator.TileGenerator` in eval mode, and its metadata
-        dict (``config``, ``material_class``, training progress, ...).
+        dict (``config``, ``material_class``, training progress, ...). ``G.source`` records where it came
+        from: ``{"path", "name" (as asked for), "kimg" (training progress, or None), "sha256" (of the file)}``.
 
     Raises:
         FileNotFoundError: unknown class / missing file (the message says how to produce it).
@@ -211,7 +212,19 @@ def load_generator(name_or_path: str | os.PathLike, device: str | torch.device =
         meta = dict(meta, config=meta["G_config"])
     G = generator_from_tensors(tensors, meta, str(path)).to(device)
     meta = dict(meta, path=str(path))
+    G.source = {"path": str(path), "name": str(name_or_path), "kimg": meta.get("kimg"), "sha256": file_sha256(path)}
     return G, meta
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | None = None,

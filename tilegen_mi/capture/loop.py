@@ -1,0 +1,357 @@
+"""Inverse rendering from one flash photo (paper section 4): optimise the generator's W+N latent (or, for the
+baseline, the maps themselves) so that the rendered material matches the photo.
+
+Variables (GAN method, ``method="gan"``):
+
+* ``ws`` (1, num_ws, w_dim): the W+ style vectors, initialised by ``init``:
+  ``mean`` (the generator's ``w_avg``), ``random`` (one mapped random z) or ``embed`` (W fitted to a flat
+  neutral material: albedo 0.5, roughness 0.5 — metal: roughness 0.3, metallic 0.9 — and a flat normal);
+* every noise map of the generator (N(0, 1) initialisation);
+* ``log(height_scale)``: the height-to-normal intensity, initialised at the class value;
+* ``log(light_scale)``: the flash intensity multiplier, initialised at 1.
+
+The per-pixel baseline (``method="pixel"``) optimises sigmoid logits of every map instead (flat grey start),
+with the same two scales and the same loss.
+
+Loss: :class:`~tilegen_mi.capture.losses.CaptureLoss` on ``tonemap(render)``. On odd steps the maps are
+rolled by a random circular translation before rendering (the target is not moved); even steps and the
+final pass are unshifted. One Adam (lr 0.02, 500 steps by default) over all variables.
+
+Larger output: the material is ``M x M`` with ``M = k * N`` (``N`` = capture resolution; a pattern k times
+larger than the photo, or ``scale=k`` for unconditional classes). Every loss evaluation renders an
+``N x N`` window of it (the top-left window of the rolled maps) in the photo's scene, so the
+material keeps the photo's feature scale (rendering the whole ``M x M`` material on the photo's plane would
+shrink every feature k times, and downsampling would change the texture statistics). The random
+translations move every part of the material through the window.
+
+Non-finite values: when the loss, a gradient or an updated variable becomes NaN/Inf, the step is undone
+(variables and Adam state restored to the last finite state) and the learning rate is halved; after
+``max_rollbacks`` such events the capture stops with :class:`~tilegen_mi.errors.CaptureDiverged`.
+
+The options and the result are in :mod:`.options`, the two parametrisations in :mod:`.params`, the input
+checks in :mod:`.inputs`.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import torch
+import torch.nn.functional as F
+
+from ..classes import CONDITIONAL_CLASSES, get_class
+from ..errors import CaptureDiverged, InputError, InputFileNotFound
+from ..features import get_extractor, style_distance_to
+from ..maps.color import tonemap
+from ..maps.material import Material
+from ..maps.resample import resize
+from .inputs import check_inputs
+from .losses import CaptureLoss
+from .options import CLASS_INIT, CaptureOptions, CaptureResult
+from .params import GanParams, PixelParams, prepare_generator
+
+__all__ = ["capture", "class_generator", "embed_neutral", "initial_height_scale", "initial_ws", "make_renderer",
+           "periodicity_error"]
+
+
+def class_generator(cls: str, folder: str | Path | None = None):
+    """The generator of class ``cls``: the shipped model, or the one in ``folder`` (``<cls>.safetensors``,
+    ``<cls>/G_ema.safetensors`` or a run folder ``<cls>/``), loaded with :func:`tilegen_mi.nets.load_generator`
+    (which records its ``source``).
+
+    Raises:
+        InputFileNotFound: no generator for ``cls`` in ``folder``.
+    """
+    from ..nets import load_generator
+
+    if folder is None:
+        return load_generator(cls)[0]
+    d = Path(folder)
+    for cand in (d / f"{cls}.safetensors", d / cls / "G_ema.safetensors", d / cls):
+        if cand.exists():
+            return load_generator(str(cand))[0]
+    raise InputFileNotFound(f"no generator for {cls!r} under {d} ({cls}.safetensors or {cls}/G_ema.safetensors)")
+
+
+def initial_height_scale(cls: str, material_res: int, generator=None) -> float:
+    """Initial normal intensity for a capture at ``material_res`` pixels per tile.
+
+    GAN method: the generator's training intensity times the class's ``height_init_ratio`` (the generator's
+    maps keep their per-pixel slope statistics at any output size). Pixel method (``generator=None``): the
+    class intensity at this resolution (``I_512 * res / 512``) times the same ratio.
+    """
+    mc = get_class(cls)
+    if generator is not None:
+        return float(generator.cfg.height_scale) * mc.height_init_ratio
+    return mc.height_scale_at(material_res) * mc.height_init_ratio
+
+
+def make_renderer(options: CaptureOptions, res: int):
+    """The renderer of the capture loop for ``options`` (Mitsuba flash/user scene or built-in)."""
+    from ..render import get_renderer
+
+    if options.renderer == "builtin":
+        return get_renderer("builtin")
+    return get_renderer("mitsuba", scene=options.scene, res=res, spp=options.spp,
+                        integrator=options.integrator, seed=options.seed)
+
+
+def periodicity_error(G, latent: dict, pattern: Optional[torch.Tensor] = None) -> float:
+    """Exact tileability check of a GAN capture: max |G(2x2-tiled inputs) - tile_2x2(G(inputs))|.
+
+    The generator is built from wrap-around operations, so feeding it the pattern and noise maps tiled
+    2 x 2 must give the captured maps tiled 2 x 2 (up to float rounding) exactly when the maps are
+    periodic; a seam anywhere would make the two differ.
+
+    Args:
+        G: the generator used for the capture.
+        latent: ``CaptureResult.latent`` (``ws``, ``noise`` and, for phase-aligned models, ``phase``).
+        pattern: the (1, 1, M, M) pattern of a conditional capture.
+
+    Returns:
+        The maximum absolute difference over all map channels (about 1e-6 for an exact tile).
+    """
+    ws, noise, phase = latent["ws"], latent["noise"], latent.get("phase")
+    with torch.no_grad():
+        m = noise[-1].shape[-1]
+        x = G.synthesis(ws, pattern, noise, size=m, phase=phase)
+        tiled_in = [n.repeat(1, 1, 2, 2) for n in noise]
+        pat2 = None if pattern is None else pattern.repeat(1, 1, 2, 2)
+        x2 = G.synthesis(ws, pat2, tiled_in, size=2 * m, phase=phase)
+    return float((x2 - x.repeat(1, 1, 2, 2)).abs().max())
+
+
+def embed_neutral(G, cls: str, pattern: Optional[torch.Tensor], steps: int = 300, lr: float = 0.02,
+                  seed: int = 0) -> torch.Tensor:
+    """Fit W (one w broadcast to all layers, then W+) so that G renders a flat neutral material.
+
+    Works at the generator's training resolution (the top-left training-size window of the pattern for
+    conditional models) with fixed noise. Target: the class's ``embed_target`` (albedo 0.5, roughness 0.5;
+    metal: 0.3 and metallic 0.9) and a flat normal (height gradients 0). Returns (1, num_ws, w_dim), detached.
+    """
+    res = G.cfg.res
+    pat = None
+    if G.cfg.conditional:
+        if pattern is None:
+            raise InputError("embed initialisation of a conditional generator needs the pattern")
+        pat = pattern[..., :res, :res] if pattern.shape[-1] >= res else resize(pattern, res, "bilinear")
+    gen = torch.Generator().manual_seed(int(seed) + 7)
+    noise = G.make_noise(1, res, generator=gen)
+    w0 = G.w_avg.detach().clone()
+    if float(w0.abs().sum()) == 0.0:
+        w0 = G.mean_w(n=2048, seed=seed)
+    ws = w0.view(1, 1, -1).repeat(1, G.num_ws, 1).requires_grad_(True)
+    tgt = get_class(cls).embed_target
+    opt = torch.optim.Adam([ws], lr=lr)
+    for _ in range(int(steps)):
+        x = G.synthesis(ws, pat, noise, size=res)
+        loss = F.mse_loss(x[:, :3], torch.full_like(x[:, :3], tgt["albedo"]))
+        loss = loss + F.mse_loss(x[:, 4:5], torch.full_like(x[:, 4:5], tgt["roughness"]))
+        h = x[:, 3:4]
+        gx = torch.roll(h, 1, 3) - torch.roll(h, -1, 3)
+        gy = torch.roll(h, 1, 2) - torch.roll(h, -1, 2)
+        loss = loss + (gx ** 2 + gy ** 2).mean() * float(G.cfg.height_scale) ** 2
+        if x.shape[1] > 5 and tgt["metallic"] is not None:
+            loss = loss + F.mse_loss(x[:, 5:6], torch.full_like(x[:, 5:6], tgt["metallic"]))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return ws.detach()
+
+
+def initial_ws(G, cls: str, pattern: Optional[torch.Tensor], init: str, gen: torch.Generator,
+               options: CaptureOptions, events: list) -> torch.Tensor:
+    """The starting W+ (1, num_ws, w_dim) for ``init``: ``mean`` (``w_avg``), ``random`` (one mapped z drawn
+    from ``gen``) or ``embed`` (:func:`embed_neutral`)."""
+    if init == "mean":
+        w = G.w_avg.detach().clone()
+        if float(w.abs().sum()) == 0.0:  # an untrained / freshly built model has no running mean
+            w = G.mean_w(n=2048, seed=options.seed)
+            events.append("w_avg is zero (untrained model): using the mean of 2048 mapped z")
+        return w.view(1, 1, -1).repeat(1, G.num_ws, 1)
+    if init == "random":
+        z = torch.randn(1, G.z_dim, generator=gen).to(G.w_avg.device)
+        with torch.no_grad():
+            return G.mapping_forward(z, update_w_avg=False)
+    return embed_neutral(G, cls, pattern, steps=options.embed_steps, lr=options.lr, seed=options.seed)
+
+
+def _window(mat: Material, n: int) -> Material:
+    if mat.size == (n, n):
+        return mat
+    return mat.map_tensors(lambda t: t[..., :n, :n])
+
+
+def _finite(tensors) -> bool:
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
+def _check_generator(G, cls: str, conditional: bool) -> None:
+    gcls = getattr(G.cfg, "material_class", None)
+    if gcls is not None and gcls != cls:
+        raise InputError(f"the generator is a {gcls!r} model, but the capture class is {cls!r}")
+    if bool(G.cfg.conditional) != conditional:
+        raise InputError(f"the generator is {'conditional' if G.cfg.conditional else 'unconditional'}, "
+                         f"which does not match class {cls!r}")
+
+
+# ------------------------------------------------------------------------------------------------
+# the capture
+# ------------------------------------------------------------------------------------------------
+def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = None, generator=None,
+            options: CaptureOptions | None = None, renderer=None,
+            callback: Callable[[int, dict], Any] | None = None, **overrides) -> CaptureResult:
+    """Capture a tileable material from one display-encoded flash photo.
+
+    Args:
+        photo: (1, 3, H, W) display-encoded target in [0, 1] (square; resized to ``options.size``).
+        cls: material class (one of ``tile``, ``leather``, ``stone``, ``metal``).
+        pattern: (1, 1, M, M) condition pattern in [0, 1] for conditional classes (GAN method). ``M`` is
+            the material side: ``M = N`` for a pattern of the photo's extent, ``M = k N`` for a k times
+            larger material (see the module docstring and :func:`~tilegen_mi.capture.inputs.pattern_multiple`).
+        generator: a :class:`~tilegen_mi.nets.TileGenerator` (GAN method); ``None`` loads the shipped
+            ``cls`` model (:func:`class_generator`).
+        options: :class:`CaptureOptions`; keyword ``overrides`` replace single fields.
+        renderer: a renderer object ``r(material, seed=None, light_scale=1.0) -> (B, 3, H, W)`` (linear)
+            used instead of ``options.renderer`` (a string here sets ``options.renderer``).
+        callback: called as ``callback(step, record)`` after every step (e.g. for logging; an exception
+            raised there, such as KeyboardInterrupt, aborts the capture).
+
+    Returns:
+        A :class:`CaptureResult`; ``generator`` is the generator's recorded ``source`` (if it has one).
+
+    Raises:
+        InputError: bad options or inputs (missing/unneeded pattern, sizes that do not fit, a generator of
+            another class, non-finite photo).
+        CaptureDiverged: NaN/Inf persisted after ``options.max_rollbacks`` roll-backs.
+    """
+    t_start = time.perf_counter()
+    if isinstance(renderer, str):  # a renderer name is an option, not an object
+        overrides["renderer"], renderer = renderer, None
+    options = dataclasses.replace(options or CaptureOptions(), **overrides).validate()
+    target, pattern, m, events = check_inputs(photo, cls, pattern, options.method, options.size, options.scale)
+    n = int(options.size)
+
+    # ---- model, renderer, loss -------------------------------------------------------------------
+    init = options.init or CLASS_INIT[cls]
+    options = dataclasses.replace(options, init=init if options.method == "gan" else None)
+    G = None
+    if options.method == "gan":
+        G = class_generator(cls) if generator is None else generator
+        _check_generator(G, cls, cls in CONDITIONAL_CLASSES)
+    source = getattr(G, "source", None)
+    if renderer is None:
+        renderer = make_renderer(options, n)
+    extractor = get_extractor(options.extractor, weights=options.vgg_weights)
+    loss_fn = CaptureLoss(target, extractor, l1_weight=options.l1_weight)
+    h0 = options.height_scale or initial_height_scale(cls, m, G)
+    log_h = torch.tensor(math.log(h0), requires_grad=options.optimize_scales)
+    log_l = torch.tensor(math.log(options.light_scale), requires_grad=options.optimize_scales)
+    t_setup = time.perf_counter()
+
+    if G is not None:
+        prepare_generator(G, cls, m)
+        gen = torch.Generator().manual_seed(int(options.seed))
+        params = GanParams(G, pattern, m, initial_ws(G, cls, pattern, init, gen, options, events), gen)
+    else:
+        params = PixelParams(cls, m)
+    t_init = time.perf_counter()
+    variables = params.tensors() + ([log_h, log_l] if options.optimize_scales else [])
+    opt = torch.optim.Adam(variables, lr=options.lr, betas=(0.9, 0.999))
+    shift_gen = torch.Generator().manual_seed(int(options.seed) + 1)
+
+    def make_material(dy: int = 0, dx: int = 0) -> Material:
+        x = params.maps()
+        mat = Material.from_channels(x, height_scale=log_h.exp(), material_class=cls)
+        if dy or dx:
+            mat = mat.roll(dy, dx)
+        return _window(mat, n)
+
+    def evaluate(mat: Material, seed: int) -> tuple[dict, torch.Tensor]:
+        img = renderer(mat, seed=seed, light_scale=log_l.exp())
+        return loss_fn(tonemap(img)), img
+
+    # ---- optimisation ------------------------------------------------------------------------------
+    from ..util import progress
+
+    history: list[dict] = []
+    rollbacks = 0
+    lr = options.lr
+    bar = progress(range(options.steps), total=options.steps, desc=f"capture {cls} ({options.method})",
+                   disable=None if options.progress else True)
+    step_times = []
+    for step in bar:
+        t0 = time.perf_counter()
+        shifted = bool(options.shift and step % 2 == 1)
+        dy = dx = 0
+        if shifted:
+            dy, dx = (int(v) for v in torch.randint(0, m, (2,), generator=shift_gen))
+        snapshot = ([v.detach().clone() for v in variables], copy.deepcopy(opt.state_dict()))
+        losses, _ = evaluate(make_material(dy, dx), options.seed * 100003 + step)
+        total = losses["total"].sum()
+        ok = bool(torch.isfinite(total))
+        if ok:
+            opt.zero_grad(set_to_none=True)
+            total.backward()
+            ok = _finite(v.grad for v in variables if v.grad is not None)
+            if ok:
+                opt.step()
+                ok = _finite(v.detach() for v in variables)
+        if not ok:
+            rollbacks += 1
+            with torch.no_grad():
+                for v, s in zip(variables, snapshot[0]):
+                    v.copy_(s)
+            opt.load_state_dict(snapshot[1])
+            lr *= 0.5
+            for g in opt.param_groups:
+                g["lr"] = lr
+            events.append(f"step {step}: non-finite loss/gradient/variable; rolled back, lr -> {lr:g}")
+            if rollbacks > options.max_rollbacks:
+                raise CaptureDiverged(
+                    f"capture diverged: NaN/Inf at step {step} after {options.max_rollbacks} roll-backs "
+                    f"(lr halved each time, now {lr:g}). Try a smaller --lr, another --init or --seed, or "
+                    f"check the photo and scene.")
+        rec = {"step": step, "total": float(losses["total"].detach().sum()),
+               "style": float(losses["style"].detach().sum()),
+               "l1": float(losses["l1"].detach().sum()), "shifted": shifted, "height_scale": float(log_h.detach().exp()),
+               "light_scale": float(log_l.detach().exp()), "lr": lr, "ok": ok,
+               "seconds": time.perf_counter() - t0}
+        step_times.append(rec["seconds"])
+        history.append(rec)
+        if hasattr(bar, "set_postfix"):
+            bar.set_postfix(loss=f"{rec['total']:.4g}", refresh=False)
+        if callback is not None:
+            callback(step, rec)
+    t_opt = time.perf_counter()
+
+    # ---- final unshifted pass -----------------------------------------------------------------------
+    with torch.no_grad():
+        x = params.maps().detach()
+        mat_full = Material.from_channels(x, height_scale=float(log_h.detach().exp()), material_class=cls)
+        losses, img = evaluate(_window(mat_full, n), options.seed * 100003 + options.steps)
+        final = {k: float(v.sum()) for k, v in losses.items()}
+        final["style_distance"] = float(style_distance_to(tonemap(img), loss_fn.target_grams, extractor).sum())
+    if not math.isfinite(final["total"]):
+        raise CaptureDiverged("capture produced a non-finite final render; try a smaller --lr")
+    meta = {"source": "capture", "method": options.method, "init": options.init, "light_scale": float(log_l.detach().exp()),
+            "capture_size": n, "steps": options.steps, "seed": options.seed}
+    if source is not None:
+        meta["generator"] = source.get("path")
+    material = mat_full.replace(meta=meta)
+    latent = params.latent()
+    if latent is not None:
+        final["periodicity_error"] = periodicity_error(G, latent, pattern)
+    t_end = time.perf_counter()
+    timings = {"setup": t_setup - t_start, "init": t_init - t_setup, "optimise": t_opt - t_init,
+               "per_step": (sum(step_times) / len(step_times)) if step_times else 0.0,
+               "first_step": step_times[0] if step_times else 0.0,
+               "per_step_after_first": (sum(step_times[1:]) / (len(step_times) - 1)) if len(step_times) > 1 else 0.0,
+               "final": t_end - t_opt, "total": t_end - t_start}
+    return CaptureResult(material=material, render=img.detach(), target=target, pattern=pattern,
+                         history=history, final=final, timings=timings, options=options, latent=latent,
+                         events=events, generator=source)

@@ -1,0 +1,159 @@
+"""The settings of one capture (:class:`CaptureOptions`) and what a capture returns (:class:`CaptureResult`)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import torch
+
+from ..classes import CLASS_TABLE
+from ..errors import InputError
+from ..features import EXTRACTORS
+from ..maps.material import Material
+from .losses import L1_WEIGHT
+
+__all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT"]
+
+METHODS = ("gan", "pixel")
+INITS = ("mean", "random", "embed")
+RENDERERS = ("mitsuba", "builtin")
+#: Initialisation per class in the reference projector (from :data:`tilegen_mi.classes.CLASS_TABLE`).
+CLASS_INIT = {c: m.capture_init for c, m in CLASS_TABLE.items()}
+
+
+@dataclass
+class CaptureOptions:
+    """Settings of one capture (all have the defaults of the paper / reference code unless noted).
+
+    Attributes:
+        method: ``"gan"`` (W+N latent of the class generator) or ``"pixel"`` (per-pixel maps baseline).
+        init: ``"mean"``, ``"random"`` or ``"embed"``; ``None`` = the class default (:data:`CLASS_INIT`).
+        steps: Adam steps (500).
+        lr: Adam learning rate (0.02).
+        size: capture resolution N: the photo is resized to N x N and rendered at N x N.
+        scale: material side / N for unconditional classes and the pixel method (conditional classes take
+            it from the pattern). ``None`` = 1.
+        renderer: ``"mitsuba"`` (default) or ``"builtin"``; ignored when a renderer object is passed.
+        scene: Mitsuba scene XML (``None`` = the flash scene).
+        spp: Mitsuba samples per pixel.
+        integrator: Mitsuba integrator.
+        seed: seeds initial latent/noise, translations and render noise.
+        extractor: style-feature extractor name (see :func:`tilegen_mi.features.get_extractor`).
+        vgg_weights: torchvision VGG19 weights file (implies the ``vgg19`` extractor for ``"default"``).
+        shift: random circular translations on odd steps.
+        l1_weight: weight of the 16x16 L1 term.
+        embed_steps: Adam steps of the neutral-material fit for ``init="embed"``.
+        height_scale: initial normal intensity (``None``: class value, see
+            :func:`~tilegen_mi.capture.loop.initial_height_scale`).
+        light_scale: initial light multiplier.
+        optimize_scales: also optimise height and light scales (reference ``--opt_scale``).
+        max_rollbacks: NaN/Inf roll-backs allowed before :class:`~tilegen_mi.errors.CaptureDiverged`.
+        progress: show a progress bar.
+    """
+
+    method: str = "gan"
+    init: Optional[str] = None
+    steps: int = 500
+    lr: float = 0.02
+    size: int = 256
+    scale: Optional[int] = None
+    renderer: str = "mitsuba"
+    scene: Optional[str] = None
+    spp: int = 4
+    integrator: str = "direct"
+    seed: int = 0
+    extractor: str = "default"
+    vgg_weights: Optional[str] = None
+    shift: bool = True
+    l1_weight: float = L1_WEIGHT
+    embed_steps: int = 300
+    height_scale: Optional[float] = None
+    light_scale: float = 1.0
+    optimize_scales: bool = True
+    max_rollbacks: int = 3
+    progress: bool = True
+
+    def validate(self) -> "CaptureOptions":
+        """Check every field; returns ``self``.
+
+        Raises:
+            InputError: naming the field, the bad value and what is allowed.
+        """
+        if self.method not in METHODS:
+            raise InputError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.init is not None and self.init not in INITS:
+            raise InputError(f"init must be one of {INITS}, got {self.init!r}")
+        if self.steps < 0:
+            raise InputError(f"steps must be >= 0, got {self.steps}")
+        if not self.lr > 0:
+            raise InputError(f"lr must be positive, got {self.lr}")
+        if self.size < 16:
+            raise InputError(f"size must be at least 16 pixels, got {self.size}")
+        if self.scale is not None and self.scale < 1:
+            raise InputError(f"scale must be a positive integer, got {self.scale}")
+        if self.renderer not in RENDERERS:
+            raise InputError(f"renderer must be 'mitsuba' or 'builtin', got {self.renderer!r}")
+        if self.renderer == "builtin" and self.scene is not None:
+            raise InputError("a custom scene needs the Mitsuba renderer (--renderer mitsuba)")
+        if self.height_scale is not None and not self.height_scale > 0:
+            raise InputError(f"height_scale must be positive, got {self.height_scale}")
+        if not self.light_scale > 0:
+            raise InputError(f"light_scale must be positive, got {self.light_scale}")
+        if not (math.isfinite(self.l1_weight) and self.l1_weight >= 0):
+            raise InputError(f"l1_weight must be a finite number >= 0, got {self.l1_weight}")
+        if self.embed_steps < 0:
+            raise InputError(f"embed_steps must be >= 0, got {self.embed_steps}")
+        if self.extractor not in EXTRACTORS:
+            raise InputError(f"extractor must be one of {EXTRACTORS}, got {self.extractor!r}")
+        return self
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class CaptureResult:
+    """What :func:`~tilegen_mi.capture.loop.capture` returns.
+
+    Attributes:
+        material: the captured (1, ...) :class:`Material`, M x M, detached; ``height_scale`` is the
+            optimised intensity, ``meta['light_scale']`` the optimised light multiplier.
+        render: (1, 3, N, N) LINEAR render of the final material (unshifted window) in the capture scene.
+        target: (1, 3, N, N) display-encoded target.
+        pattern: the (1, 1, M, M) pattern used, or None.
+        history: one dict per step (``step``, ``total``, ``style``, ``l1``, ``shifted``, ``height_scale``,
+            ``light_scale``, ``lr``, ``seconds``).
+        final: losses of the final unshifted render (``total``, ``style``, ``l1``, ``style_distance``) and,
+            for the GAN method, ``periodicity_error`` (see :func:`~tilegen_mi.capture.loop.periodicity_error`;
+            ~1e-6 = exact tile).
+        timings: seconds (``setup``, ``init``, ``optimise``, ``per_step``, ``final``).
+        options: the :class:`CaptureOptions` used (with the resolved init).
+        latent: ``{"ws": (1, num_ws, w_dim), "noise": [...], "phase": (1, 2) or None}`` for the GAN method,
+            else None.
+        events: notices (roll-backs, clamps) in order.
+        generator: where the generator came from (its ``source`` as recorded by
+            :func:`tilegen_mi.nets.load_generator`: ``path``, ``name``, ``kimg``, ``sha256``); None for the
+            pixel method or a generator built in memory.
+    """
+
+    material: Material
+    render: torch.Tensor
+    target: torch.Tensor
+    pattern: Optional[torch.Tensor]
+    history: list
+    final: dict
+    timings: dict
+    options: CaptureOptions
+    latent: Optional[dict] = None
+    events: list = field(default_factory=list)
+    generator: Optional[dict] = None
+
+    @property
+    def light_scale(self) -> float:
+        return float(self.material.meta.get("light_scale", 1.0))
+
+    @property
+    def height_scale(self) -> float:
+        return float(self.material.height_scale)

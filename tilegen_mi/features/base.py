@@ -1,0 +1,178 @@
+"""The base of every style-feature extractor, Gram matrices and the Gram-matrix style distance.
+
+All extractors take display-encoded (gamma 2.2 / sRGB-like) RGB in [0, 1], shape (B, 3, H, W), apply the
+ImageNet mean/std normalisation and return a list of feature maps (B, C_i, H_i, W_i); their style statistics
+(:meth:`FeatureExtractor.style_vector`) are the Gram entries of those maps unless the extractor says otherwise.
+They are frozen (``requires_grad=False``, eval mode) but differentiable with respect to their input.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Iterator, Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..maps.resample import resize
+
+__all__ = ["DEFAULT_SCALES", "FeatureExtractor", "gram_matrices", "pyramid", "style_features", "style_distance",
+           "style_distance_to"]
+
+#: Image rescales at which Gram matrices are computed (the reference uses x1, x1/2, x1/4).
+DEFAULT_SCALES = (1.0, 0.5, 0.25)
+
+_IMAGENET_MEAN = (0.485, 0.456, 0.406)
+_IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+class FeatureExtractor(nn.Module):
+    """Base class: ImageNet normalisation, freezing, input checks.
+
+    Subclasses implement :meth:`_features` on the normalised input.
+    """
+
+    name = "base"
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    def freeze(self) -> "FeatureExtractor":
+        for p in self.parameters():
+            p.requires_grad_(False)
+        return self.eval()
+
+    def train(self, mode: bool = True):  # always frozen: batch statistics never change
+        return super().train(False)
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Features of a display-encoded image.
+
+        Args:
+            x: (B, 3, H, W) display-encoded RGB in [0, 1] (H, W >= 16).
+
+        Returns:
+            A list of feature maps (B, C_i, H_i, W_i).
+        """
+        if not isinstance(x, torch.Tensor) or x.ndim != 4 or x.shape[1] != 3:
+            raise ValueError(f"feature extractor expects a (B, 3, H, W) image, got "
+                             f"{tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__}")
+        x = (x.to(self.mean.dtype) - self.mean) / self.std
+        return self._features(x)
+
+    def _features(self, x: torch.Tensor) -> list[torch.Tensor]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def style_vector(self, x: torch.Tensor) -> torch.Tensor:
+        """Style statistics of one image rescale: all Gram entries of every feature map, concatenated.
+
+        Subclasses may weight the entries or append further statistics; :func:`style_features`
+        concatenates this vector over the rescales.
+
+        Args:
+            x: (B, 3, H, W) display-encoded RGB in [0, 1].
+
+        Returns:
+            (B, N) statistics (N depends only on the image size through the number of feature maps).
+        """
+        return torch.cat([g.flatten(1) for g in gram_matrices(self(x))], 1)
+
+
+def gram_matrices(feats: Iterable[torch.Tensor]) -> list[torch.Tensor]:
+    """Gram matrices ``F F^T / (H W)`` of feature maps.
+
+    Args:
+        feats: feature maps (B, C, H, W).
+
+    Returns:
+        List of (B, C, C) tensors.
+    """
+    out = []
+    for f in feats:
+        b, c, h, w = f.shape
+        m = f.reshape(b, c, h * w)
+        out.append(torch.bmm(m, m.transpose(1, 2)) / (h * w))
+    return out
+
+
+def pyramid(x: torch.Tensor, levels: int, min_side: int) -> Iterator[torch.Tensor]:
+    """``x`` and up to ``levels - 1`` successive 2x2 average-pooled copies of it; stops before pooling an
+    image whose smaller side is below ``min_side``."""
+    for lev in range(levels):
+        if lev:
+            if min(x.shape[-2:]) < min_side:
+                return
+            x = F.avg_pool2d(x, 2)
+        yield x
+
+
+def _rescale(img: torch.Tensor, s: float) -> torch.Tensor:
+    """``img`` rescaled by ``s`` (bilinear; antialiased when shrinking)."""
+    if s == 1.0:
+        return img
+    h, w = img.shape[-2:]
+    return resize(img, (max(1, round(h * s)), max(1, round(w * s))), "bilinear")
+
+
+def style_features(img: torch.Tensor, extractor: nn.Module, scales: Sequence[float] = DEFAULT_SCALES) -> torch.Tensor:
+    """The style vector of ``img``: the extractor's style statistics at every rescale, concatenated.
+
+    For a :class:`FeatureExtractor` the statistics of one rescale are :meth:`FeatureExtractor.style_vector`
+    (all Gram entries of its feature maps; :class:`FilterBank` weights them and adds channel means and
+    standard deviations); any other module's outputs give their Gram entries.
+
+    Args:
+        img: (B, 3, H, W) display-encoded [0, 1].
+        extractor: a feature extractor (see :func:`tilegen_mi.features.get_extractor`).
+        scales: image rescale factors (bilinear, antialiased when shrinking).
+
+    Returns:
+        (B, N) style vector; :func:`style_distance` is the mean absolute difference of two of these.
+    """
+    parts = []
+    for s in scales:
+        x = _rescale(img, s)
+        if isinstance(extractor, FeatureExtractor):
+            parts.append(extractor.style_vector(x))
+        else:
+            parts += [g.flatten(1) for g in gram_matrices(extractor(x))]
+    return torch.cat(parts, 1)
+
+
+def style_distance_to(img: torch.Tensor, target_grams: torch.Tensor, extractor: nn.Module,
+                      scales: Sequence[float] = DEFAULT_SCALES) -> torch.Tensor:
+    """Style distance of ``img`` to precomputed target Gram vectors (saves re-encoding a fixed target).
+
+    Args:
+        img: (B, 3, H, W) display-encoded [0, 1].
+        target_grams: (B or 1, N) from :func:`style_features` with the same extractor and scales.
+
+    Returns:
+        (B,) mean absolute Gram difference.
+    """
+    g = style_features(img, extractor, scales)
+    if g.shape[1] != target_grams.shape[1]:
+        raise ValueError(f"target Gram vector has {target_grams.shape[1]} entries, image gives {g.shape[1]}: "
+                         f"extractor or scales differ")
+    return (g - target_grams).abs().mean(1)
+
+
+def style_distance(img_a: torch.Tensor, img_b: torch.Tensor, extractor: nn.Module,
+                   scales: Sequence[float] = DEFAULT_SCALES) -> torch.Tensor:
+    """Gram-matrix style distance (mean |ΔGram| over all layers and rescales), differentiable.
+
+    The images need not be aligned or of equal size (Gram matrices are spatial averages).
+
+    Args:
+        img_a: (B, 3, H, W) display-encoded RGB in [0, 1].
+        img_b: (B or 1, 3, H', W') display-encoded RGB in [0, 1].
+        extractor: feature extractor, e.g. ``tilegen_mi.features.get_extractor()``.
+        scales: image rescale factors.
+
+    Returns:
+        (B,) tensor of distances (0 for identical images).
+    """
+    ga = style_features(img_a, extractor, scales)
+    gb = style_features(img_b, extractor, scales)
+    return (ga - gb).abs().mean(1)

@@ -1,0 +1,209 @@
+"""Hand-designed texture features: colour plus oriented Gabor energies on a pyramid (the default
+extractor, ``"filterbank"``) and the earlier bank (``"filterbank-v1"``)."""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+import torch.nn.functional as F
+
+from ..periodic import pad2d
+from .base import FeatureExtractor, gram_matrices, pyramid
+
+__all__ = ["FilterBank"]
+
+
+def _gabor_bank(size: int, sigma: float, wavelength: float, orientations: int = 4) -> torch.Tensor:
+    """(2*orientations, 1, size, size) even/odd zero-mean, unit-L1 Gabor kernels."""
+    r = torch.arange(size, dtype=torch.float64) - (size - 1) / 2
+    yy, xx = torch.meshgrid(r, r, indexing="ij")
+    env = torch.exp(-(xx ** 2 + yy ** 2) / (2 * sigma ** 2))
+    ks = []
+    for k in range(orientations):
+        th = math.pi * k / orientations
+        u = xx * math.cos(th) + yy * math.sin(th)
+        for phase in (torch.cos, torch.sin):
+            g = env * phase(2 * math.pi * u / wavelength)
+            g = g - env * (g.sum() / env.sum())  # zero mean
+            ks.append(g / g.abs().sum())
+    return torch.stack(ks)[:, None].float()
+
+
+def _gauss_blur(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.Tensor:
+    """Separable Gaussian blur; ``mode`` is the boundary handling of :func:`_pad`."""
+    r = max(1, int(round(3 * sigma)))
+    t = torch.arange(-r, r + 1, dtype=x.dtype, device=x.device)
+    k = torch.exp(-t ** 2 / (2 * sigma ** 2))
+    k = k / k.sum()
+    c = x.shape[1]
+    x = F.conv2d(pad2d(x, 0, r, mode), k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+    return F.conv2d(pad2d(x, r, 0, mode), k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+
+
+def _local_mean(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.Tensor:
+    """Gaussian local mean of width ``sigma`` px, computed on a 4x average-pooled copy and upsampled
+    bilinearly with wrap-around (the blur is wide, so this loses nothing visible and is cheaper)."""
+    h, w = x.shape[-2:]
+    if min(h, w) < 64 or sigma < 4 or h % 4 or w % 4:
+        return _gauss_blur(x, sigma, mode)
+    small = _gauss_blur(F.avg_pool2d(x, 4), sigma / 4, mode)
+    up = F.interpolate(pad2d(small, 1, 1, mode), scale_factor=4, mode="bilinear",
+                       align_corners=False)  # padding first: the upsampled border follows ``mode``
+    return up[..., 4:4 + h, 4:4 + w]
+
+
+def _energy(r: torch.Tensor) -> torch.Tensor:
+    """Even/odd pairs (B, 2K, H, W) -> local energy (B, K, H, W) = sqrt(even^2 + odd^2)."""
+    return torch.sqrt(r[:, 0::2] ** 2 + r[:, 1::2] ** 2 + 1e-8)
+
+
+#: Gabor bands (kernel size, envelope sigma px, wavelength px) of the filter banks.
+_V1_LUM_BANDS = ((7, 1.2, 3.5), (11, 2.2, 7.0))
+_V1_OPP_BANDS = ((7, 1.2, 3.5),)
+_LUM_BANDS = ((7, 1.4, 3.5), (11, 2.0, 4.95))  # half an octave apart, narrower than v1
+_OPP_BANDS = ((7, 1.2, 3.5), (9, 2.2, 7.0))
+#: Weights of the style statistics of :class:`FilterBank` per channel group: Gram blocks
+#: (colour x colour, colour x luminance texture, luminance texture x itself, colour texture x everything),
+#: channel means and channel standard deviations. They bring each block's typical |difference| between
+#: natural-photo textures to a comparable share of the style distance, so that no block dominates.
+_STAT_WEIGHTS = {"cc": 3.0, "ct": 3.0, "tt": 2.0, "o": 1.0, "mean": 6.0, "std": 8.0}
+
+
+class FilterBank(FeatureExtractor):
+    """Hand-designed texture features: colour plus oriented Gabor energies on a 4-level pyramid.
+
+    Per pyramid level (2x2 average pooling between levels), on the display-encoded image:
+
+    * colour (3 ch): luminance and two chromaticity coordinates r/(r+g+b), g/(r+g+b)
+      (x ``colour_weight``). Chromaticity does not change with the flash falloff, so halves of one photo
+      agree.
+    * luminance texture (2 x ``orientations`` ch): local energy of even/odd Gabor pairs in ``lum_bands``
+      (default: periods 3.5 and 4.95 px, half an octave apart, so with the pyramid the texture scale is
+      sampled every half octave) on contrast-normalised luminance ``lum / (blur_8px(lum) + 0.02)``.
+    * colour texture (2 x 2 x ``orientations`` ch): Gabor energies of the two opponent channels (R-G,
+      Y-B) in ``opp_bands`` (default periods 3.5 and 7 px).
+
+    Texture channels are weighted by ``texture_weight``. Padding is circular or by reflection; with
+    ``padding="circular"`` a periodic image gives periodic features.
+
+    Style statistics (:meth:`style_vector`): with ``moments=True`` (the default) every level contributes
+    its Gram matrix with fixed per-block weights (:data:`_STAT_WEIGHTS`; colour-texture blocks have
+    weight 1) plus the mean and the standard deviation of every channel (first-order statistics: the
+    exposure, white balance and texture-energy levels directly, not only through second moments). With
+    ``moments=False`` it is the plain Gram vector of the feature maps.
+
+    The defaults were chosen by the photo-half retrieval measurement (``scripts/feature_retrieval.py``);
+    ``FilterBank.v1()`` is the earlier design (octave-spaced bands, one opponent band, plain Gram vector).
+
+    Args:
+        levels: pyramid levels (a level is skipped once the image side is below 12 px).
+        texture_weight: factor of the texture channels.
+        colour_weight: factor of the chromaticity channels.
+        norm_sigma: width in px of the local mean used for contrast normalisation.
+        padding: ``"reflect"`` or ``"circular"``.
+        orientations: Gabor orientations (over 180 degrees).
+        lum_bands: (size, sigma, wavelength) of the luminance Gabor bands.
+        opp_bands: (size, sigma, wavelength) of the colour-opponent Gabor bands.
+        moments: weighted Gram blocks plus channel means/stds (True) or the plain Gram vector (False).
+        stat_scale: overall factor of the weighted statistics (keeps the distance in the range of the
+            plain Gram distance of the v1 bank, which the capture's L1 weight was set against).
+    """
+
+    name = "filterbank"
+
+    def __init__(self, levels: int = 4, texture_weight: float = 3.0, colour_weight: float = 3.0,
+                 norm_sigma: float = 8.0, padding: str = "reflect", orientations: int = 4,
+                 lum_bands: Sequence[tuple[int, float, float]] = _LUM_BANDS,
+                 opp_bands: Sequence[tuple[int, float, float]] = _OPP_BANDS, moments: bool = True,
+                 stat_scale: float = 0.55):
+        super().__init__()
+        if padding not in ("reflect", "circular"):
+            raise ValueError(f"padding must be 'reflect' or 'circular', got {padding!r}")
+        if not lum_bands:
+            raise ValueError("lum_bands must name at least one Gabor band")
+        self.padding = padding
+        self.levels = int(levels)
+        self.kt = float(texture_weight)
+        self.kc = float(colour_weight)
+        self.norm_sigma = float(norm_sigma)
+        self.moments = bool(moments)
+        self.stat_scale = float(stat_scale)
+        opp = torch.tensor([[1.0, -1.0, 0.0], [0.5, 0.5, -1.0]])
+        self.register_buffer("opp", opp.view(2, 3, 1, 1), persistent=False)
+        self._lum = []
+        self._opp = []
+        for i, (k, sg, wl) in enumerate(lum_bands):
+            self.register_buffer(f"g_lum{i}", _gabor_bank(int(k), float(sg), float(wl), orientations),
+                                 persistent=False)
+            self._lum.append(f"g_lum{i}")
+        for i, (k, sg, wl) in enumerate(opp_bands):
+            self.register_buffer(f"g_opp{i}", _gabor_bank(int(k), float(sg), float(wl), orientations),
+                                 persistent=False)
+            self._opp.append(f"g_opp{i}")
+        n_tex = orientations * len(lum_bands)
+        n_opp = 2 * orientations * len(opp_bands)
+        c = 3 + n_tex + n_opp
+        grp = torch.zeros(c, dtype=torch.long)  # 0 colour, 1 luminance texture, 2 colour texture
+        grp[3:3 + n_tex] = 1
+        grp[3 + n_tex:] = 2
+        sw = _STAT_WEIGHTS
+        block = torch.tensor([[sw["cc"], sw["ct"], sw["o"]],
+                              [sw["ct"], sw["tt"], sw["o"]],
+                              [sw["o"], sw["o"], sw["o"]]])
+        self.register_buffer("gram_weight", block[grp][:, grp], persistent=False)  # (C, C)
+        self.channels = c
+
+    @classmethod
+    def v1(cls, padding: str = "reflect") -> "FilterBank":
+        """The earlier bank: octave-spaced bands (3.5, 7 px), one fine opponent band, plain Gram vector."""
+        fb = cls(padding=padding, orientations=4, lum_bands=_V1_LUM_BANDS, opp_bands=_V1_OPP_BANDS,
+                 moments=False)
+        fb.name = "filterbank-v1"
+        return fb
+
+    def _features(self, xn):
+        x = (xn * self.std + self.mean).clamp(0.0, 1.0)  # the bank works on display values
+        out = []
+        for x in pyramid(x, self.levels, min_side=12):
+            lum = x.mean(1, keepdim=True)
+            chrom = x[:, :2] / (x.sum(1, keepdim=True) + 0.03)
+            resp = [lum, chrom * self.kc]
+            ln = lum / (_local_mean(lum, self.norm_sigma, self.padding) + 0.02)
+            for name in self._lum:
+                bank = getattr(self, name)
+                p = bank.shape[-1] // 2
+                resp.append(_energy(F.conv2d(pad2d(ln, p, p, self.padding), bank)) * self.kt)
+            if self._opp:
+                opp = F.conv2d((x - self.mean) / self.std, self.opp)
+                for name in self._opp:
+                    bank = getattr(self, name)
+                    p, nb = bank.shape[-1] // 2, bank.shape[0]
+                    r = F.conv2d(pad2d(opp, p, p, self.padding), bank.repeat(2, 1, 1, 1), groups=2)
+                    resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
+            out.append(torch.cat(resp, 1))
+        return out
+
+    def style_vector(self, x: torch.Tensor) -> torch.Tensor:
+        """Weighted Gram entries plus channel means and standard deviations of every level.
+
+        Args:
+            x: (B, 3, H, W) display-encoded RGB in [0, 1].
+
+        Returns:
+            (B, N) with N = levels_used * (C^2 + 2 C), C = :attr:`channels` (plain Gram vector, levels * C^2,
+            when ``moments`` is False).
+        """
+        if not self.moments:
+            return super().style_vector(x)
+        feats = self(x)
+        parts = []
+        w = self.gram_weight.to(feats[0].dtype)
+        sw = _STAT_WEIGHTS
+        for f, g in zip(feats, gram_matrices(feats)):
+            b, c, h, wd = f.shape
+            m = f.reshape(b, c, h * wd)
+            mu = m.mean(2)
+            sd = torch.sqrt((m - mu.unsqueeze(2)).pow(2).mean(2) + 1e-8)
+            parts += [(g * w).flatten(1), mu * sw["mean"], sd * sw["std"]]
+        return torch.cat(parts, 1) * self.stat_scale
