@@ -20,7 +20,7 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   pairwise L1 across different materials (patterns differ there, so it is an upper reference).
 * ``kid_*``: kernel inception distance (unbiased MMD² with the cubic polynomial kernel) between generated
   and procedural samples, on two documented feature sets:
-    - ``filterbank``: ``tilegen_mi.capture.features.get_extractor('filterbank')`` applied to the flash
+    - ``filterbank``: ``tilegen_mi.features.get_extractor('filterbank')`` applied to the flash
       render and to each map shown as a display image; every feature map is pooled to its spatial mean and
       standard deviation;
     - ``mapstats``: per-channel mean, std, 5/50/95 % quantiles, mean gradient magnitude and a 6-bin radial
@@ -186,7 +186,7 @@ _EXTRACTOR = {}
 
 def filterbank_features(maps: torch.Tensor, height_scale: float) -> torch.Tensor:
     """(N, D) pooled filterbank features of the flash render and of each map shown as a display image."""
-    from tilegen_mi.capture.features import get_extractor
+    from tilegen_mi.features import get_extractor
     from tilegen_mi.maps.material import Material
     from tilegen_mi.render import render_flash
 
