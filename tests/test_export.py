@@ -36,7 +36,7 @@ def exported(material_dir, tmp_path_factory):
 
 
 def _exr_rgb(path) -> np.ndarray:
-    from tilegen_mi.maps.photo import read_exr
+    from tilegen_mi.maps.exr import read_exr
 
     ch, _ = read_exr(path)
     return np.stack([ch[c] for c in "RGB"], -1).astype(np.float64)
@@ -91,7 +91,7 @@ def test_tile_repeats_through_texture_coordinates(material_dir, tmp_path):
 
 def test_texdir_exrs_are_what_tilegen_render_feeds(material_dir, exported):
     from tilegen_mi.maps.io import load_material
-    from tilegen_mi.maps.photo import read_exr
+    from tilegen_mi.maps.exr import read_exr
 
     m = load_material(material_dir)
     folder = exported["mitsuba"].parent

@@ -160,7 +160,8 @@ def write_textures(source: Source, folder: Path) -> dict[str, Path]:
     import numpy as np
 
     from ..maps.color import linear_to_srgb
-    from ..maps.photo import encode_png, quantize
+    from ..maps.images import quantize
+    from ..maps.png import encode_png
 
     m = source.material
     conv = str(source.info.get("normal_convention", "gl"))

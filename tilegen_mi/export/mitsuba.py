@@ -93,7 +93,7 @@ def texdir_maps(source: Source) -> dict[str, np.ndarray]:
 
 def write_texdir(source: Source, folder: Path) -> list[Path]:
     """Write the EXRs of :data:`TEXDIR_FILES` into ``folder`` (synchronous OpenEXR writes)."""
-    from ..maps.photo import write_exr
+    from ..maps.exr import write_exr
 
     out = []
     for name, a in texdir_maps(source).items():
