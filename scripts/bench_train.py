@@ -74,6 +74,69 @@ def bench_ops() -> dict:
     }
 
 
+# -- speed levers -------------------------------------------------------------------------------------
+def _cat_pad(x, p):
+    """The previous wrap-around padding: two concatenations, autograd of cat backward."""
+    if p == 0:
+        return x
+    x = torch.cat([x[:, :, -p:], x, x[:, :, :p]], dim=2)
+    return torch.cat([x[..., -p:], x, x[..., :p]], dim=3)
+
+
+def _conv_phase(self, pattern, noise=None):
+    """The previous pattern phase: a float64 conv2d (slow path on CPU), same result."""
+    s = self.cfg.total_stride
+    b, _, h, w = pattern.shape
+
+    def fold(x):
+        return x.reshape(x.shape[0], h // s, s, w // s, s).sum(dim=(1, 3)).reshape(x.shape[0], s * s)
+
+    with torch.no_grad():
+        g = torch.Generator().manual_seed(20240517)
+        k = torch.randn(1, 1, 5, 5, generator=g, dtype=torch.float64)
+        x = pattern.detach().to(torch.float64) * 2.0 - 1.0
+        score = fold(F.conv2d(F.pad(x, (2, 2, 2, 2), mode="circular"), k).square())
+        if noise is not None:
+            top = score.max(dim=1, keepdim=True).values
+            tied = score >= top - 1e-9 * top.abs().clamp_min(1e-30)
+            tie_break = fold(noise.detach().to(torch.float64)[:, :1]).expand(b, -1)
+            score = torch.where(tied, tie_break, torch.full_like(tie_break, -float("inf")))
+        idx = score.argmax(dim=1)
+    return torch.stack([idx // s, idx % s], dim=1)
+
+
+#: name -> (options, use the previous padding and phase implementations, threads)
+LEVERS = {
+    "fp32, previous pad+phase": (dict(precision="fp32"), True, 1),
+    "fp32": (dict(precision="fp32"), False, 1),
+    "bf16 autocast": (dict(precision="bf16"), False, 1),
+    "bf16, r1_every 32": (dict(precision="bf16", r1_every=32), False, 1),
+    "bf16, 2 threads": (dict(precision="bf16"), False, 2),
+    "bf16, channel_base 2048": (dict(precision="bf16", channel_base=2048), False, 1),
+}
+
+
+def bench_levers(cls: str, iters: int, warmup: int, res: int, batch: int) -> list:
+    """Each speed lever of one class in turn, in the same process (ratios to the first row)."""
+    from tilegen_mi.nets.generator import TileGenerator
+
+    rows = []
+    orig_pad, orig_phase = ops.circular_pad, TileGenerator.pattern_phase
+    for name, (kw, previous, threads) in LEVERS.items():
+        ops.circular_pad = _cat_pad if previous else orig_pad
+        TileGenerator.pattern_phase = _conv_phase if previous else orig_phase
+        torch.set_num_threads(threads)
+        try:
+            r = bench_class(cls, iters, warmup, res=res, batch=batch, **kw)
+        finally:
+            ops.circular_pad, TileGenerator.pattern_phase = orig_pad, orig_phase
+        rows.append({"lever": name, "threads": threads, **r})
+    for r in rows:
+        r["wall_ratio_to_first"] = round(r["img_per_s"] / rows[0]["img_per_s"], 3)
+        r["cpu_ratio_to_first"] = round(r["img_per_cpu_s"] / rows[0]["img_per_cpu_s"], 3)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--classes", default="tile,leather,stone,metal")
@@ -82,8 +145,22 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--res", type=int, default=default("res"))
     ap.add_argument("--batch", type=int, default=default("batch"))
+    ap.add_argument("--levers", action="store_true",
+                    help="time every speed lever (precision, padding/phase implementation, threads, lazy R1, "
+                         "width) on the first class instead of the per-class table")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.levers:
+        cls = args.classes.split(",")[0]
+        rows = bench_levers(cls, args.iters, args.warmup, args.res, args.batch)
+        out = {"class": cls, "levers": rows, "load_avg": list(__import__("os").getloadavg())}
+        if args.json:
+            print(json.dumps(out, indent=1))
+        else:
+            for r in rows:
+                print(f"{r['lever']:28s} {r['img_per_s']:7.2f} img/s ({r['wall_ratio_to_first']:.2f}x), "
+                      f"{r['img_per_cpu_s']:7.2f} img/CPU-s ({r['cpu_ratio_to_first']:.2f}x)")
+        return 0
     torch.set_num_threads(args.threads)
     rows = [bench_class(c, args.iters, args.warmup, res=args.res, batch=args.batch)
             for c in args.classes.split(",")]

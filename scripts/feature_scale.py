@@ -8,7 +8,8 @@ training data can be drawn at the scale a capture sees:
   pattern; runs touching the image border are dropped for photos);
 * every class: the *grain size*, the lag (px) at which the radially averaged autocorrelation of the
   high-passed luminance falls to 1/2 (photos: luminance of the photo; data: luminance of a flash render);
-  and the *structure size*, the same at 1/e of the band-passed (scale > 4 px) luminance.
+  and the *structure size*, the median wavelength (px) of the luminance power spectrum between 2 and 64 px
+  (the same pixel band for photos and data, so flash shading at larger scales does not count).
 
 Photos are centre-cropped and resized to ``--photo-res`` (the capture default, 256); procedural samples are
 drawn at ``--data-res`` with the given ``--feature-scale`` values.
@@ -103,12 +104,28 @@ def correlation_length(x: torch.Tensor, level: float) -> float:
     return float(min(h, w) // 2)
 
 
+def median_wavelength(lum: torch.Tensor, lo: float = 2.0, hi: float = 64.0) -> float:
+    """Median wavelength (px) of the luminance power spectrum between ``lo`` and ``hi`` px: half the
+    (Hann-windowed, mean-free) power lies at longer, half at shorter wavelengths within that band."""
+    x = lum[0, 0] - lum.mean()
+    h, w = x.shape
+    win = torch.hann_window(h, periodic=False)[:, None] * torch.hann_window(w, periodic=False)[None, :]
+    p = torch.fft.rfft2(x * win).abs().square()
+    fy = torch.fft.fftfreq(h)[:, None]
+    fx = torch.fft.rfftfreq(w)[None, :]
+    f = torch.sqrt(fy ** 2 + fx ** 2)
+    band = (f >= 1.0 / hi) & (f <= 1.0 / lo)
+    fv, pv = f[band], p[band]
+    order = torch.argsort(fv)
+    cum = torch.cumsum(pv[order], 0)
+    k = int(torch.searchsorted(cum, cum[-1] * 0.5))
+    return round(1.0 / float(fv[order][min(k, len(fv) - 1)]), 2)
+
+
 def texture_sizes(lum: torch.Tensor) -> dict:
-    """Grain (high-pass, 1/2) and structure (band-pass above 4 px, 1/e) correlation lengths in px."""
-    big = _blur(lum, lum.shape[-1] / 8)  # removes flash falloff / shading
+    """Grain (high-pass correlation length at 1/2) and structure (median wavelength in 2-64 px) in px."""
     hp = lum - _blur(lum, 2.0)
-    bp = _blur(lum, 2.0) - big
-    return {"grain_px": correlation_length(hp, 0.5), "structure_px": correlation_length(bp, 0.3679)}
+    return {"grain_px": correlation_length(hp, 0.5), "structure_px": median_wavelength(lum)}
 
 
 def measure_photos(res: int) -> dict:

@@ -40,6 +40,9 @@ class MaterialClass:
             metallic (``None`` for dielectrics).
         augment: ranges of the training augmentations: ``hue`` (max hue shift, turns), ``power``
             (albedo gamma range) and ``rotate`` (random 90° rotations / flips).
+        feature_scale_128: the procedural feature scale that gives 128² training data the feature sizes (in
+            pixels) of real flash photos resized to the capture resolution 256² (measured by
+            ``scripts/feature_scale.py``; at training resolution R the scale is ``feature_scale_128 * R / 128``).
     """
 
     name: str
@@ -50,6 +53,7 @@ class MaterialClass:
     height_init_ratio: float
     embed_target: dict = field(default_factory=dict)
     augment: dict = field(default_factory=dict)
+    feature_scale_128: float = 1.0
 
     @property
     def channels(self) -> int:
@@ -61,6 +65,10 @@ class MaterialClass:
         """Names of the single-channel maps after albedo."""
         return ("height", "roughness", "metallic") if self.metallic else ("height", "roughness")
 
+    def feature_scale_at(self, res: int) -> float:
+        """Procedural feature scale of training data at ``res`` pixels (capture-scale features)."""
+        return self.feature_scale_128 * float(res) / 128.0
+
     def height_scale_at(self, res: int) -> float:
         """Per-pixel normal intensity at ``res`` pixels per tile."""
         return self.height_scale_512 * float(res) / 512.0
@@ -70,19 +78,19 @@ CLASS_TABLE: dict = {
     "tile": MaterialClass(
         "tile", conditional=True, metallic=False, height_scale_512=10.0, capture_init="mean",
         height_init_ratio=2.0, embed_target={"albedo": 0.5, "roughness": 0.5, "metallic": None},
-        augment={"hue": 0.05, "power": (0.9, 1.1), "rotate": False}),
+        augment={"hue": 0.05, "power": (0.9, 1.1), "rotate": False}, feature_scale_128=3.0),
     "leather": MaterialClass(
         "leather", conditional=True, metallic=False, height_scale_512=5.0, capture_init="random",
         height_init_ratio=1.0, embed_target={"albedo": 0.5, "roughness": 0.5, "metallic": None},
-        augment={"hue": 0.1, "power": (0.8, 1.2), "rotate": True}),
+        augment={"hue": 0.1, "power": (0.8, 1.2), "rotate": True}, feature_scale_128=2.0),
     "stone": MaterialClass(
         "stone", conditional=False, metallic=False, height_scale_512=10.0, capture_init="embed",
         height_init_ratio=1.0, embed_target={"albedo": 0.5, "roughness": 0.5, "metallic": None},
-        augment={"hue": 0.1, "power": (0.8, 1.2), "rotate": True}),
+        augment={"hue": 0.1, "power": (0.8, 1.2), "rotate": True}, feature_scale_128=1.5),
     "metal": MaterialClass(
         "metal", conditional=False, metallic=True, height_scale_512=5.0, capture_init="embed",
         height_init_ratio=1.0, embed_target={"albedo": 0.5, "roughness": 0.3, "metallic": 0.9},
-        augment={"hue": 0.1, "power": (0.9, 1.1), "rotate": True}),
+        augment={"hue": 0.1, "power": (0.9, 1.1), "rotate": True}, feature_scale_128=1.5),
 }
 
 #: Class names in a fixed order (the order is part of the procedural seeding).

@@ -39,16 +39,22 @@ class ProceduralDataset(Dataset):
         seed: base seed; item i uses material seed :func:`item_seed` (seed, i).
         augment: apply the class augmentations (hue, power, roll, rotation), seeded per item.
         pattern_mode: ``"binary"`` or ``"color"`` (tile only).
+        feature_scale: features this many times larger in pixels than the class generators' native sizes.
+        feature_scale_jitter: per-item scale ``feature_scale * jitter**u``, u uniform in [-1, 1].
     """
 
     def __init__(self, cls: str, res: int = 128, length: int = 10000, seed: int = 0, augment: bool = True,
-                 pattern_mode: str = "binary"):
+                 pattern_mode: str = "binary", feature_scale: float = 1.0, feature_scale_jitter: float = 1.0):
         if cls not in CLASSES:
             raise InputError(f"unknown material class {cls!r}; expected one of {CLASSES}")
         if length < 1:
             raise InputError(f"length must be >= 1, got {length}")
         self.cls, self.res, self.length, self.seed = cls, int(res), int(length), int(seed)
         self.augment, self.pattern_mode = bool(augment), pattern_mode
+        if not feature_scale > 0 or not feature_scale_jitter >= 1:
+            raise InputError(f"feature_scale must be > 0 and feature_scale_jitter >= 1, got {feature_scale!r}, "
+                             f"{feature_scale_jitter!r}")
+        self.feature_scale, self.feature_scale_jitter = float(feature_scale), float(feature_scale_jitter)
 
     def __len__(self) -> int:
         return self.length
@@ -58,7 +64,8 @@ class ProceduralDataset(Dataset):
             raise IndexError(i)
         i = i % self.length
         s = item_seed(self.seed, i)
-        maps, pat = sample_batch(self.cls, [s], res=self.res, pattern_mode=self.pattern_mode, augment=False)
+        maps, pat = sample_batch(self.cls, [s], res=self.res, pattern_mode=self.pattern_mode, augment=False,
+                                 feature_scale=self.feature_scale, feature_scale_jitter=self.feature_scale_jitter)
         m = maps[0]
         p = pat[0] if pat is not None else None
         if self.augment:

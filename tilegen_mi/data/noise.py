@@ -11,6 +11,8 @@ Shapes are ``(H, W)`` = ``(res, res)`` unless stated; values are float32.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 from functools import lru_cache
 
@@ -19,8 +21,38 @@ import torch
 __all__ = [
     "freq_grid", "spectral_noise", "fbm", "bandpass_noise", "directional_noise", "normalize01", "smoothstep",
     "worley", "draw_strokes", "polyline_segments", "pixel_coords", "wrap_delta", "rand", "randn", "uniform", "choice", "randint",
-    "lerp",
+    "lerp", "feature_scale", "use_feature_scale", "scaled_count",
 ]
+
+# -- feature scale --------------------------------------------------------------------------------------
+_FEATURE_SCALE = contextvars.ContextVar("tilegen_feature_scale", default=1.0)
+
+
+def feature_scale() -> float:
+    """The feature scale in effect (1 = the class generators' native sizes; 2 = features twice as large in
+    pixels, i.e. a tile that covers half the material extent along each axis)."""
+    return _FEATURE_SCALE.get()
+
+
+@contextlib.contextmanager
+def use_feature_scale(scale: float):
+    """Within this context every frequency (cycles per tile) of the spectral and cellular noise is divided by
+    ``scale`` and the class generators divide their feature counts by it, so features come out ``scale``
+    times larger in pixels while staying exactly periodic. Pixel-level detail (up to Nyquist) is kept."""
+    tok = _FEATURE_SCALE.set(float(scale))
+    try:
+        yield
+    finally:
+        _FEATURE_SCALE.reset(tok)
+
+
+def scaled_count(n: float, minimum: int = 1, power: int = 1) -> int:
+    """A per-tile feature count under the feature scale: ``round(n / scale**power)``, at least ``minimum``
+    (``power=2`` for counts per tile area, such as strokes scattered over the tile)."""
+    s = feature_scale()
+    if s == 1.0:
+        return int(n)
+    return max(int(minimum), int(round(n / s ** power)))
 
 
 # -- scalar helpers on a generator ----------------------------------------------------------------
@@ -126,7 +158,10 @@ def fbm(g: torch.Generator, res: int, beta: float = 2.0, fmin: float = 1.0, fmax
 
     ``scale`` > 1 stretches the features (divides frequencies). Returns (batch, res, res), zero mean, unit std.
     """
-    fmax = fmax if fmax is not None else res / 2
+    fs_ctx = feature_scale()
+    fmin = fmin / fs_ctx
+    fmax = fmax / fs_ctx if fmax is not None else res / 2
+    scale = scale * fs_ctx
 
     def amp(fy, fx, f):
         fs = f * scale
@@ -138,7 +173,7 @@ def fbm(g: torch.Generator, res: int, beta: float = 2.0, fmin: float = 1.0, fmax
 
 def bandpass_noise(g: torch.Generator, res: int, f0: float, rel_width: float = 0.3, batch: int = 1) -> torch.Tensor:
     """Noise concentrated around radial frequency ``f0`` cycles per tile (log-Gaussian band)."""
-    f0 = max(float(f0), 1.0)
+    f0 = max(float(f0) / feature_scale(), 1.0)
 
     def amp(fy, fx, f):
         lf = torch.log(f.clamp(min=1e-3) / f0)
@@ -155,6 +190,7 @@ def directional_noise(g: torch.Generator, res: int, angle: float, along: float, 
     direction: a small ``along`` and a large ``across`` give long thin streaks. Periodic for any angle.
     """
     c, s = math.cos(angle), math.sin(angle)
+    along, across = along / feature_scale(), across / feature_scale()
 
     def amp(fy, fx, f):
         fa = fx * c + fy * s          # frequency component along the streak direction
@@ -182,6 +218,7 @@ def worley(g: torch.Generator, res: int, cells_y: int, cells_x: int | None = Non
         one cell, ``id`` (res, res) long index of the nearest cell in ``[0, cells_y*cells_x)``, ``n`` the cell count.
     """
     cells_x = cells_y if cells_x is None else cells_x
+    cells_y, cells_x = scaled_count(cells_y), scaled_count(cells_x)
     y, x = pixel_coords(res)
     if warp is not None:
         y, x = y + warp[0], x + warp[1]

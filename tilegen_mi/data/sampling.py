@@ -12,7 +12,7 @@ from ..maps.material import Material
 from .augment import augment as augment_sample
 from .materials import generate
 
-__all__ = ["sample_material", "sample_batch", "sample_generator", "sample_dict"]
+__all__ = ["item_feature_scale", "sample_material", "sample_batch", "sample_generator", "sample_dict"]
 
 
 def _class_index(cls: str) -> int:
@@ -28,9 +28,18 @@ def sample_generator(cls: str, seed: int, stream: int = 0) -> torch.Generator:
     return torch.Generator().manual_seed(int(s.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1)))
 
 
-def sample_dict(cls: str, seed: int, res: int = 128) -> dict:
+def sample_dict(cls: str, seed: int, res: int = 128, feature_scale: float = 1.0) -> dict:
     """The raw generator output for one sample (see :mod:`tilegen_mi.data.materials`)."""
-    return generate(cls, sample_generator(cls, seed), int(res))
+    return generate(cls, sample_generator(cls, seed), int(res), feature_scale)
+
+
+def item_feature_scale(cls: str, seed: int, feature_scale: float, jitter: float = 1.0) -> float:
+    """The feature scale of one item: ``feature_scale * jitter**u`` with u uniform in [-1, 1], drawn from an
+    independent stream of (cls, seed) (``jitter`` 1 = every item at ``feature_scale``)."""
+    if jitter == 1.0:
+        return float(feature_scale)
+    u = float(torch.rand(1, generator=sample_generator(cls, seed, stream=3))) * 2 - 1
+    return float(feature_scale) * float(jitter) ** u
 
 
 def _stack(d: dict) -> torch.Tensor:
@@ -40,8 +49,8 @@ def _stack(d: dict) -> torch.Tensor:
     return torch.cat(parts, 0)
 
 
-def sample_material(cls: str, seed: int, res: int = 128, pattern_mode: str = "binary"
-                    ) -> tuple[Material, Optional[torch.Tensor]]:
+def sample_material(cls: str, seed: int, res: int = 128, pattern_mode: str = "binary",
+                    feature_scale: float = 1.0) -> tuple[Material, Optional[torch.Tensor]]:
     """One procedural material, deterministic in (cls, seed, res) and exactly periodic.
 
     Args:
@@ -50,6 +59,8 @@ def sample_material(cls: str, seed: int, res: int = 128, pattern_mode: str = "bi
         res: square resolution in pixels (>= 16).
         pattern_mode: ``"binary"`` (default; tile: 1 = brick, 0 = grout; leather: grey crease map) or
             ``"color"`` (tile only: (1, 3, H, W) per-brick mean linear albedo on bricks, 0 on grout).
+        feature_scale: features this many times larger in pixels (see
+            :func:`tilegen_mi.data.materials.generate`); the normal intensity is that of ``res * feature_scale``.
 
     Returns:
         (material, pattern): a batch-1 :class:`Material` (albedo linear, height, roughness[, metallic] in
@@ -60,11 +71,11 @@ def sample_material(cls: str, seed: int, res: int = 128, pattern_mode: str = "bi
         raise InputError(f"pattern_mode must be 'binary' or 'color', got {pattern_mode!r}")
     if pattern_mode == "color" and cls != "tile":
         raise InputError("pattern_mode='color' is only defined for the tile class")
-    d = sample_dict(cls, seed, res)
+    d = sample_dict(cls, seed, res, feature_scale)
     mat = Material(
         albedo=d["albedo"][None], height=d["height"][None], roughness=d["roughness"][None],
         metallic=None if d.get("metallic") is None else d["metallic"][None],
-        height_scale=height_scale_for(cls, res), material_class=cls,
+        height_scale=height_scale_for(cls, res * feature_scale), material_class=cls,
         meta={"source": "procedural", "class": cls, "seed": int(seed), "res": int(res), **d["params"]},
     )
     pat = None
@@ -75,7 +86,8 @@ def sample_material(cls: str, seed: int, res: int = 128, pattern_mode: str = "bi
 
 def sample_batch(cls: str, seeds: Sequence[int] | Iterable[int] | torch.Generator | None = None,
                  batch: int | None = None, res: int = 128, pattern_mode: str = "binary",
-                 augment: bool = False) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
+                 augment: bool = False, feature_scale: float = 1.0, feature_scale_jitter: float = 1.0
+                 ) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
     """A batch of stacked maps for training.
 
     Args:
@@ -86,6 +98,7 @@ def sample_batch(cls: str, seeds: Sequence[int] | Iterable[int] | torch.Generato
         res: resolution.
         pattern_mode: as in :func:`sample_material`.
         augment: apply the class augmentations (:func:`tilegen_mi.data.augment.augment`), seeded per sample.
+        feature_scale, feature_scale_jitter: per-item feature scale (:func:`item_feature_scale`).
 
     Returns:
         (maps, pattern): maps (B, C, H, W) in [0, 1] with C = 5 (albedo3, height, roughness) or 6 for metal
@@ -104,7 +117,7 @@ def sample_batch(cls: str, seeds: Sequence[int] | Iterable[int] | torch.Generato
             raise InputError(f"sample_batch: batch={batch} but {len(seeds)} seeds were given")
     maps, pats = [], []
     for s in seeds:
-        d = sample_dict(cls, s, res)
+        d = sample_dict(cls, s, res, item_feature_scale(cls, s, feature_scale, feature_scale_jitter))
         m = _stack(d)
         p = None
         if cls in CONDITIONAL_CLASSES:

@@ -100,9 +100,12 @@ def build_bank(opts: TrainingOptions) -> MapBank:
     else:
         from ..data import ProceduralDataset
 
-        ds = ProceduralDataset(cls, res, n, opts.seed, augment=True)
+        fs = 1.0 if opts.feature_scale is None else float(opts.feature_scale)
+        ds = ProceduralDataset(cls, res, n, opts.seed, augment=True, feature_scale=fs,
+                               feature_scale_jitter=float(opts.feature_scale_jitter))
         bank = MapBank.from_items((ds[i] for i in range(n)), n, f"sampling {cls} data", opts.conditional)
-        bank.height_scale = get_class(cls).height_scale_at(res)
+        # features fs times larger in pixels: the relief of a material sampled at res * fs
+        bank.height_scale = get_class(cls).height_scale_at(res * fs)
     exp_c = get_class(cls).channels
     if bank.maps.shape[1] != exp_c:
         raise InputError(f"training items have {bank.maps.shape[1]} channels, class {cls} needs {exp_c}: pass a "

@@ -50,6 +50,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--channel-max", type=int, help=f"maximum channels {_d('channel_max')}")
     p.add_argument("--start-res", type=int, help="start grid size at the training res (default res/4, "
                                                  "unconditional res/16)")
+    p.add_argument("--feature-scale", type=float,
+                   help="procedural data: features this many times larger in pixels than the generators' native "
+                        "sizes (default: the class value that matches real photos at the 256 px capture "
+                        "resolution, scaled with --res; see docs/generator.md)")
+    p.add_argument("--feature-scale-jitter", type=float,
+                   help=f"procedural data: per-item feature scale jitter factor {_d('feature_scale_jitter')}")
     p.add_argument("--precision", choices=("bf16", "fp32"),
                    help=f"bf16: convolutions in bfloat16 under autocast (fp32 weights, R1 and demodulation; "
                         f"AMX/AVX-512-BF16 CPUs and recent GPUs run it 1.5-2x faster); fp32 {_d('precision')}")

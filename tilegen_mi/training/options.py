@@ -30,7 +30,7 @@ __all__ = ["PRECISIONS", "TrainingOptions", "RESUME_OVERRIDABLE", "RESUME_RECIPE
 class TrainingOptions:
     """Every option of a training run, with its default (the run folder's ``options.json``)."""
 
-    res: int = 64                    # training resolution (a power of two >= 16)
+    res: int = 128                    # training resolution (a power of two >= 16)
     batch: int = 8                   # batch per process
     kimg: float = 200.0              # stop after this many thousand real images
     minutes: Optional[float] = None  # also stop (with a checkpoint) after this wall time
@@ -58,6 +58,9 @@ class TrainingOptions:
     device: str = "auto"             # auto (CUDA when available, else CPU), cpu, cuda:0, ...
     mismatch_weight: float = 0.0     # conditional models: matching-aware D term (0 = off)
     phase_align: bool = True         # conditional models: phase-aligned generator (L_shift identically 0)
+    feature_scale: Optional[float] = None  # procedural data: features this many times larger in pixels;
+    #                                  None: the class value at this res (capture-scale features, see classes.py)
+    feature_scale_jitter: float = 1.3  # procedural data: per-item scale feature_scale * jitter**u, u in [-1, 1]
     precision: str = "bf16"          # bf16: autocast convolutions to bfloat16 (fp32 master weights, fp32 R1
     #                                  passes and demodulation); fp32: everything in float32
     # set when the run is created (from the class registry and the data source)
@@ -86,6 +89,8 @@ class TrainingOptions:
             o.start_res = max(4, o.res // (4 if o.conditional else 16))
         if o.r1_gamma is None:
             o.r1_gamma = 0.0002 * o.res ** 2 / o.batch
+        if o.feature_scale is None:
+            o.feature_scale = mc.feature_scale_at(o.res) if o.procedural else 1.0
         return o
 
     def copy(self) -> "TrainingOptions":
@@ -109,6 +114,10 @@ class TrainingOptions:
             positive("minutes", self.minutes)
         if self.res < 16 or self.res & (self.res - 1):
             raise InputError(f"--res must be a power of two >= 16 (16, 32, 64, 128, ...), got {self.res}")
+        if self.feature_scale is not None and not 0.25 <= self.feature_scale <= 16:
+            raise InputError(f"--feature-scale must be in [0.25, 16], got {self.feature_scale!r}")
+        if not self.feature_scale_jitter >= 1:
+            raise InputError(f"--feature-scale-jitter must be >= 1 (1 = no jitter), got {self.feature_scale_jitter!r}")
         if self.precision not in PRECISIONS:
             raise InputError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if self.threads is None or self.threads < 1:

@@ -25,6 +25,7 @@ import torch
 
 from ...classes import get_class
 from ...errors import InputError
+from .. import noise as N
 from .leather import leather
 from .metal import metal
 from .stone import stone
@@ -36,12 +37,20 @@ __all__ = ["GENERATORS", "generate"]
 GENERATORS = {"tile": tile, "leather": leather, "stone": stone, "metal": metal}
 
 
-def generate(cls: str, g: torch.Generator, res: int) -> dict:
-    """Run the generator of ``cls`` (see module doc for the returned dict)."""
+def generate(cls: str, g: torch.Generator, res: int, feature_scale: float = 1.0) -> dict:
+    """Run the generator of ``cls`` (see module doc for the returned dict).
+
+    ``feature_scale`` > 1 makes every feature that many times larger in pixels (fewer bricks, creases, cells
+    and lower noise frequencies per tile; pixel-level grain kept), e.g. to match the feature sizes of real
+    photos at the capture resolution (see :func:`tilegen_mi.data.noise.use_feature_scale`).
+    """
     name = get_class(cls).name
     if res < 16:
         raise InputError(f"resolution {res} is too small; use 16 or more (typically 64-512)")
-    out = GENERATORS[name](g, res)
+    if not 0.25 <= float(feature_scale) <= 16:
+        raise InputError(f"feature_scale must be in [0.25, 16], got {feature_scale!r}")
+    with N.use_feature_scale(feature_scale):
+        out = GENERATORS[name](g, res)
     for k in ("albedo", "height", "roughness", "metallic", "pattern", "color_pattern"):
         if out.get(k) is not None:
             out[k] = out[k].float().contiguous()

@@ -7,7 +7,7 @@ import torch
 
 from ...periodic import periodic_blur
 from .. import noise as N
-from ..noise import choice, randint, smoothstep, uniform
+from ..noise import choice, feature_scale, randint, scaled_count, smoothstep, uniform
 from .common import jitter_color
 
 __all__ = ["crease_pattern", "leather"]
@@ -22,13 +22,13 @@ def crease_pattern(g: torch.Generator, res: int) -> tuple[torch.Tensor, dict]:
     """A grey-scale crease map like the real leather patterns: ~0.9 background, dark folds (res, res)."""
     style = choice(g, ["directional", "crossed", "crackled", "sparse"], [0.4, 0.2, 0.25, 0.15])
     if style == "directional":
-        K = randint(g, 25, 70)
+        K = scaled_count(randint(g, 25, 70), 3, power=2)
     elif style == "crossed":
-        K = randint(g, 30, 70)
+        K = scaled_count(randint(g, 30, 70), 3, power=2)
     elif style == "crackled":
-        K = randint(g, 40, 110)
+        K = scaled_count(randint(g, 40, 110), 3, power=2)
     else:
-        K = randint(g, 6, 18)
+        K = scaled_count(randint(g, 6, 18), 1, power=2)
     theta0 = uniform(g, 0, math.pi)
     spread = {"directional": 0.25, "crossed": 0.2, "crackled": math.pi, "sparse": 0.6}[style]
     ang = theta0 + (torch.rand(K, generator=g) - 0.5) * 2 * spread
@@ -36,31 +36,32 @@ def crease_pattern(g: torch.Generator, res: int) -> tuple[torch.Tensor, dict]:
         ang = ang + (torch.rand(K, generator=g) < 0.5).float() * uniform(g, 0.6, 1.6)
     lmin, lmax = {"directional": (0.2, 0.6), "crossed": (0.2, 0.6), "crackled": (0.08, 0.3),
                   "sparse": (0.2, 0.55)}[style]
-    length = (lmin + (lmax - lmin) * torch.rand(K, generator=g)) * res
+    fs = feature_scale()
+    length = (lmin + (lmax - lmin) * torch.rand(K, generator=g)) * res * fs
     mid = torch.rand(K, 2, generator=g) * res
     d = torch.stack([torch.sin(ang), torch.cos(ang)], -1) * (length / 2)[:, None]
     start, end = mid - d, mid + d
-    width = (0.0015 + 0.004 * torch.rand(K, generator=g) ** 2) * res
+    width = (0.0015 + 0.004 * torch.rand(K, generator=g) ** 2) * res * fs
     width = width.clamp(min=0.45)
     depth = 0.25 + 0.6 * torch.rand(K, generator=g)
-    wf = N.fbm(g, res, beta=2.2, fmin=1, fmax=6, batch=2) * (uniform(g, 0.01, 0.04) * res)
+    wf = N.fbm(g, res, beta=2.2, fmin=1, fmax=6, batch=2) * (uniform(g, 0.01, 0.04) * res * fs)
     ss, se, tr, own = N.polyline_segments(res, start, end, (wf[0], wf[1]), nseg=4)
     dark = N.draw_strokes(res, ss, se, width[own], depth[own], taper_pow=0.7, width_taper=0.6,
                           t_range=tr)
     fine = N.directional_noise(g, res, theta0, along=2.0, across=24.0, beta=0.5)[0]
     bg = uniform(g, 0.86, 0.92)
     pat = bg * (1 - dark.clamp(0, 0.92)) - 0.01 * fine.clamp(min=0)
-    return pat.clamp(0.05, 0.95), {"crease_style": style, "creases": K, "background": bg}
+    return pat.clamp(0.05, 0.95), {"feature_scale": fs, "crease_style": style, "creases": K, "background": bg}
 
 
 def leather(g: torch.Generator, res: int) -> dict:
     """Leather: Voronoi grain plus creases driven by the crease-map pattern."""
     pat, params = crease_pattern(g, res)
     crease = ((0.9 - pat) / 0.85).clamp(0, 1)                           # 0 background, 1 deepest fold
-    crease_soft = periodic_blur(crease, max(0.6, 0.004 * res))
+    crease_soft = periodic_blur(crease, max(0.6, 0.004 * res * feature_scale()))
     # grain: cells of 1/30 .. 1/70 of the tile, with pore-like grooves
     cells = randint(g, 36, 80)
-    wf = N.fbm(g, res, beta=2.0, fmin=2, fmax=16, batch=2) * (0.3 * res / cells)
+    wf = N.fbm(g, res, beta=2.0, fmin=2, fmax=16, batch=2) * (0.3 * res / scaled_count(cells))
     w = N.worley(g, res, cells, jitter=0.95, warp=(wf[0], wf[1]))
     edge = (w["f2"] - w["f1"])
     grain = smoothstep(0.0, uniform(g, 0.4, 0.9), edge)                 # 0 in grooves, 1 on bumps

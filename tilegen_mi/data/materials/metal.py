@@ -24,10 +24,11 @@ _PAINT_COLORS = [(0.08, 0.08, 0.08), (0.20, 0.35, 0.25), (0.20, 0.28, 0.45), (0.
 def _scratches(g, res, K, dominant=None):
     ang = (torch.rand(K, generator=g) * math.pi) if dominant is None else (
         dominant + (torch.rand(K, generator=g) - 0.5) * 0.5)
-    length = (0.05 + 0.4 * torch.rand(K, generator=g)) * res
+    fs = N.feature_scale()
+    length = (0.05 + 0.4 * torch.rand(K, generator=g)) * res * fs
     mid = torch.rand(K, 2, generator=g) * res
     d = torch.stack([torch.sin(ang), torch.cos(ang)], -1) * (length / 2)[:, None]
-    w = (0.0008 + 0.002 * torch.rand(K, generator=g)) * res
+    w = (0.0008 + 0.002 * torch.rand(K, generator=g)) * res * fs
     w = w.clamp(min=0.4)
     strength = 0.3 + 0.7 * torch.rand(K, generator=g)
     acc = N.draw_strokes(res, mid - d, mid + d, w, strength, taper_pow=0.5, width_taper=0.0)
@@ -52,7 +53,7 @@ def metal(g: torch.Generator, res: int) -> dict:
         height = 0.5 + depth * br
         rough = uniform(g, 0.15, 0.45) + 0.02 * br + 0.03 * n[1]
     elif kind == "scratched":
-        s = _scratches(g, res, randint(g, 20, 150), None if uniform(g, 0, 1) < 0.6 else uniform(g, 0, math.pi))
+        s = _scratches(g, res, N.scaled_count(randint(g, 20, 150), 3, power=2), None if uniform(g, 0, 1) < 0.6 else uniform(g, 0, math.pi))
         disp = mcol * (1 + 0.04 * n[0]) * (1 - 0.15 * s)
         height = 0.6 - uniform(g, 0.06, 0.25) * s + 0.03 * n[1]
         rough = uniform(g, 0.15, 0.4) + 0.25 * s + 0.05 * n[1]

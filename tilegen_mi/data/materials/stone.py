@@ -46,7 +46,7 @@ def stone(g: torch.Generator, res: int) -> dict:
     elif kind == "sandstone":
         base = jitter_color(g, choice(g, [(0.72, 0.62, 0.48), (0.65, 0.52, 0.40), (0.78, 0.72, 0.60)]),
                              0.04, 0.15)
-        k = randint(g, 2, 8)
+        k = N.scaled_count(randint(g, 2, 8))
         ky = randint(g, -1, 1)
         bands = torch.sin(2 * math.pi * (k * y + ky * x) / res + 2.5 * n[0])
         grains = fine_noise(g, res, 48)

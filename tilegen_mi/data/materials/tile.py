@@ -6,7 +6,7 @@ import math
 import torch
 
 from .. import noise as N
-from ..noise import choice, randint, smoothstep, uniform
+from ..noise import choice, feature_scale, randint, scaled_count, smoothstep, uniform
 from .common import fine_noise, jitter_color, noise_fields
 
 __all__ = ["tile"]
@@ -92,20 +92,20 @@ def _tile_layout(g, res, style):
     params = {"layout": layout}
     if layout == "herringbone":
         L = 2 if style == "brick" or aspect < 2.5 else 3
-        n = 2 * L * randint(g, 2 if L == 2 else 1, 4 if L == 2 else 3)
+        n = 2 * L * scaled_count(randint(g, 2 if L == 2 else 1, 4 if L == 2 else 3))
         n = min(n, 2 * L * max(1, res // (16 * L)))  # units at least 8 px
         params.update(units=n, brick_len=L)
         rect = _herringbone(res, n, L)
         row_h = res / n
     elif layout == "basket":
         s = randint(g, 2, 3)
-        n = 2 * randint(g, 2, 4)
+        n = 2 * scaled_count(randint(g, 2, 4))
         n = min(n, 2 * max(1, res // (16 * s)))  # strips at least 8 px
         params.update(cells=n, strips=s)
         rect = _basket(res, n, s)
         row_h = res / n / s
     else:
-        n_rows = randint(g, 4, 10) if style == "brick" else randint(g, 3, 9)
+        n_rows = scaled_count(randint(g, 4, 10) if style == "brick" else randint(g, 3, 9), minimum=2)
         n_rows = min(n_rows, max(2, res // 8))  # bricks at least 8 px high
         if layout == "offset":
             den = choice(g, [3, 4])
@@ -258,6 +258,6 @@ def tile(g: torch.Generator, res: int) -> dict:
     # a random joint translation, so the tile border has no special place in the layout
     sy, sx = randint(g, 0, res - 1), randint(g, 0, res - 1)
     rl = lambda t: torch.roll(t, (sy, sx), dims=(-2, -1))  # noqa: E731
-    params.update(style=style, grout_px=gw, bevel_px=bevel, chips=chip_amt, brick_color=base, shift=[sy, sx])
+    params.update(feature_scale=feature_scale(), style=style, grout_px=gw, bevel_px=bevel, chips=chip_amt, brick_color=base, shift=[sy, sx])
     return {"albedo": rl(albedo), "height": rl(height[None]), "roughness": rl(roughness[None]), "metallic": None,
             "pattern": rl(pattern[None]), "color_pattern": rl(color_pattern), "params": params}
