@@ -285,3 +285,42 @@ def test_resume_skips_a_poisoned_checkpoint(tmp_path, capsys):
     last, _ = _run(tmp_path, "poison", opts, 5, resume=True)
     assert last["iteration"] == 5  # continued from checkpoint_prev (iteration 2)
     assert "non-finite" in capsys.readouterr().err
+
+
+def test_compact_state_round_trip_continues_the_run(tmp_path):
+    """--export-state writes a compact state (float16 weights, bfloat16 Adam moments, under half the full
+    checkpoint); --resume on an empty folder continues from it at the same iteration."""
+    from tilegen_mi.training.trainer import export_state, load_state_file
+
+    opts = _opts("stone")
+    _, out = _run(tmp_path, "full", opts, 4)
+    path = export_state(out, tmp_path / "state.safetensors")
+    assert path.stat().st_size < 0.75 * (out / "checkpoint.safetensors").stat().st_size  # tiny model: header
+    raw, _ = load_tensors(path)
+    assert {v.dtype for k, v in raw.items() if k.startswith(("G.", "G_ema.", "D.")) and v.numel() > 1} == {torch.float16}
+    assert {v.dtype for k, v in raw.items() if k.startswith("opt") and v.numel() > 1} == {torch.bfloat16}
+    t, meta = load_state_file(path)
+    full, _ = load_tensors(out / "checkpoint.safetensors")
+    k = next(k for k in full if k.startswith("G.") and full[k].numel() > 16)
+    assert torch.allclose(t[k], full[k], rtol=2e-3, atol=1e-4) and t[k].dtype == torch.float32
+    new = tmp_path / "seeded"
+    new.mkdir()
+    _stand_in_bank(opts).save(new / "data_cache.safetensors")
+    o2 = opts.copy()
+    o2.from_state = str(path)
+    last = T.train(o2, new, resume=True, max_iters=6, quiet=True)
+    assert last["iteration"] == 6
+    assert json.loads((new / "options.json").read_text())["from_state"] == str(path)
+
+
+def test_resume_without_a_run_uses_the_named_state(tmp_path):
+    from tilegen_mi.training.trainer import export_state
+
+    _, out = _run(tmp_path, "src", _opts("stone"), 2)
+    path = export_state(out, tmp_path / "s.safetensors")
+    args = argparse.Namespace(material_class="stone", out=str(tmp_path / "empty"), resume=True, data=None,
+                              procedural=False, from_state=str(path), **{k: None for k in __import__("tilegen_mi.training.options", fromlist=["x"]).COMMAND_LINE})
+    o = __import__("tilegen_mi.training.options", fromlist=["x"]).resolve_options(args)
+    assert o.from_state == str(path) and o.material_class == "stone" and o.res == _opts("stone").res
+    with pytest.raises(FileNotFoundError, match="no compact state"):
+        __import__("tilegen_mi.training.options", fromlist=["x"]).resolve_options(argparse.Namespace(**{**vars(args), "from_state": str(tmp_path / "none")}))

@@ -67,7 +67,7 @@ class MaterialClass:
 
     def feature_scale_at(self, res: int) -> float:
         """Procedural feature scale of training data at ``res`` pixels (capture-scale features)."""
-        return self.feature_scale_128 * float(res) / 128.0
+        return max(0.25, self.feature_scale_128 * float(res) / 128.0)
 
     def height_scale_at(self, res: int) -> float:
         """Per-pixel normal intensity at ``res`` pixels per tile."""

@@ -62,12 +62,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, help=f"torch CPU threads {_d('threads')}")
     p.add_argument("--device", help=f"torch device: auto (CUDA when available, else CPU), cpu, cuda:0 "
                                     f"{_d('device')}")
+    p.add_argument("--from-state", metavar="FILE",
+                   help="with --resume on a folder without a run: continue from this compact state (default "
+                        "the committed tilegen_mi/weights/resume/CLASS.safetensors)")
+    p.add_argument("--export-state", nargs="?", const="", metavar="FILE",
+                   help="do not train: write RUN_DIR's latest checkpoint in compact form (float16 weights, "
+                        "bfloat16 Adam states) to FILE (default tilegen_mi/weights/resume/CLASS.safetensors) and exit")
     p.add_argument("--export", nargs="?", const="", metavar="FILE",
                    help="do not train: copy RUN_DIR's EMA generator to FILE (default "
                         "tilegen_mi/weights/CLASS.safetensors, the shipped model) and exit")
 
 
 def run(args) -> int:
+    if getattr(args, "export_state", None) is not None:
+        from .trainer import export_state
+
+        path = export_state(Path(args.out), Path(args.export_state) if args.export_state else None)
+        print(json.dumps({"exported_state": str(path), "from": str(args.out),
+                          "megabytes": round(path.stat().st_size / 2 ** 20, 2)}))
+        return 0
     if getattr(args, "export", None) is not None:
         from ..nets.checkpoint import export_generator
 

@@ -69,6 +69,8 @@ class TrainingOptions:
     procedural: bool = False
     conditional: Optional[bool] = None
     out_channels: Optional[int] = None
+    # the compact state a resumed run folder was seeded from (``--resume`` on a folder without a checkpoint)
+    from_state: Optional[str] = None
     # set by the trainer: the generator's normal intensity (from the data)
     height_scale: Optional[float] = None
     # loss-weight changes made on resume: [{"options": {...}, "iteration": N}, ...]
@@ -178,6 +180,30 @@ def load_options(run_dir) -> TrainingOptions:
     return TrainingOptions.from_json(d, str(opt_file))
 
 
+def _options_from_state(args, out: Path) -> TrainingOptions:
+    """``--resume`` on a run folder without options.json: seed it from a compact state (``--from-state FILE``,
+    else the class's committed state ``tilegen_mi/weights/resume/CLASS.safetensors``)."""
+    import sys
+
+    from .trainer import committed_state_path, load_state_file
+
+    path = Path(getattr(args, "from_state", None) or committed_state_path(args.material_class))
+    if not path.is_file():
+        raise InputFileNotFound(f"{out / 'options.json'}: no run to resume and no compact state {path}; start "
+                                f"without --resume, or pass --from-state FILE")
+    _, meta = load_state_file(path)
+    opts = TrainingOptions.from_json(meta["options"], str(path))
+    if opts.material_class != args.material_class:
+        raise InputError(f"{path} is a {opts.material_class!r} state, not {args.material_class!r}")
+    for k in RESUME_OVERRIDABLE:
+        if getattr(args, k, None) is not None:
+            setattr(opts, k, getattr(args, k))
+    opts.from_state = str(path)
+    print(f"tilegen train: note: {out} has no run yet; seeding it from {path} ({meta['kimg']:.1f} kimg)",
+          file=sys.stderr)
+    return opts
+
+
 def resolve_options(args) -> TrainingOptions:
     """Merge command line, defaults and (with ``--resume``) the run folder's options.json, then check them.
 
@@ -189,7 +215,9 @@ def resolve_options(args) -> TrainingOptions:
     out = Path(args.out)
     given = {k: getattr(args, k, None) for k in COMMAND_LINE}
     given = {k: v for k, v in given.items() if v is not None}
-    if args.resume:
+    if args.resume and not (out / "options.json").is_file():
+        opts = _options_from_state(args, out)
+    elif args.resume:
         opts = load_options(out)
         if opts.material_class != args.material_class:
             raise InputError(f"{out} was trained for {opts.material_class!r}, not {args.material_class!r}: "

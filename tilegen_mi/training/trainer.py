@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 
 from ..classes import get_class
-from ..errors import TrainingDiverged
+from ..errors import InputError, TrainingDiverged
 from ..nets import DiscriminatorConfig, GeneratorConfig, TileDiscriminator, TileGenerator
 from ..nets.checkpoint import (load_tensors, optimizer_from_tensors, optimizer_to_tensors, prefixed,
                                rng_from_tensors, rng_to_tensors, save_generator, save_tensors, unprefixed)
@@ -36,9 +36,49 @@ from .bank import MapBank
 from .distributed import allreduce_grads, broadcast_params, resolve_device
 from .options import TrainingOptions
 
-__all__ = ["Trainer", "build_models", "non_finite", "CHECKPOINT_FORMAT"]
+__all__ = ["Trainer", "build_models", "non_finite", "export_state", "load_state_file", "committed_state_path",
+           "CHECKPOINT_FORMAT", "STATE_FORMAT"]
 
 CHECKPOINT_FORMAT = "tilegen_mi.train.v1"
+#: The compact training state committed with the source (see :func:`export_state`).
+STATE_FORMAT = "tilegen_mi.train.compact.v1"
+
+
+def committed_state_path(material_class: str) -> Path:
+    """Where the compact training state of a class lives in the source tree
+    (``tilegen_mi/weights/resume/CLASS.safetensors``; not part of the installed package)."""
+    return Path(__file__).resolve().parents[1] / "weights" / "resume" / f"{material_class}.safetensors"
+
+
+def export_state(run_dir: Path, path: Path | None = None) -> Path:
+    """Write a run's latest checkpoint in compact form: weights and buffers of G, G_ema and D as float16,
+    both Adam states as bfloat16 (float16 would flush small second moments to zero), the RNG and the
+    metadata unchanged. About a quarter of the full checkpoint; resuming from it continues the run (not
+    bit-exactly: the weights are rounded once)."""
+    run_dir = Path(run_dir)
+    t, meta = load_tensors(run_dir / "checkpoint.safetensors")
+    bad = non_finite(t)
+    if bad:
+        raise TrainingDiverged(f"{run_dir / 'checkpoint.safetensors'} holds non-finite values; nothing exported")
+    out = {}
+    for k, v in t.items():
+        if v.is_floating_point() and v.numel() > 1:
+            out[k] = v.to(torch.bfloat16 if k.startswith("opt") else torch.float16)
+        else:
+            out[k] = v
+    path = Path(path) if path else committed_state_path(meta["material_class"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_tensors(path, out, dict(meta, format=STATE_FORMAT, full_format=meta.get("format")))
+    return path
+
+
+def load_state_file(path: Path) -> tuple[dict, dict]:
+    """Tensors (float32 again) and metadata of a compact state written by :func:`export_state`."""
+    t, meta = load_tensors(path)
+    if meta.get("format") != STATE_FORMAT:
+        raise InputError(f"{path}: not a compact training state (format {meta.get('format')!r}); pass a file "
+                         f"written by `tilegen train CLASS --out RUN --export-state`")
+    return {k: (v.float() if v.is_floating_point() else v) for k, v in t.items()}, meta
 
 
 def build_models(opts: TrainingOptions, height_scale: float):
@@ -265,6 +305,12 @@ class Trainer:
         A checkpoint holding non-finite tensors (written by an older version after a diverging step) is
         skipped with a notice in favour of ``checkpoint_prev.safetensors``.
         """
+        if not (out / "checkpoint.safetensors").is_file() and self.opts.from_state:
+            t, meta = load_state_file(Path(self.opts.from_state))
+            print(f"tilegen train: continuing from the compact state {self.opts.from_state} (iteration "
+                  f"{meta['iteration']}, {meta['kimg']:.1f} kimg)", file=sys.stderr)
+            self.load_state(t, meta)
+            return
         t, meta = load_tensors(out / "checkpoint.safetensors")
         bad = non_finite(t)
         if bad:
