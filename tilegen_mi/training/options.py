@@ -116,8 +116,8 @@ class TrainingOptions:
             positive("minutes", self.minutes)
         if self.res < 16 or self.res & (self.res - 1):
             raise InputError(f"--res must be a power of two >= 16 (16, 32, 64, 128, ...), got {self.res}")
-        if self.feature_scale is not None and not 0.25 <= self.feature_scale <= 16:
-            raise InputError(f"--feature-scale must be in [0.25, 16], got {self.feature_scale!r}")
+        if self.feature_scale is not None and not 0.1 <= self.feature_scale <= 16:
+            raise InputError(f"--feature-scale must be in [0.1, 16], got {self.feature_scale!r}")
         if not self.feature_scale_jitter >= 1:
             raise InputError(f"--feature-scale-jitter must be >= 1 (1 = no jitter), got {self.feature_scale_jitter!r}")
         if self.precision not in PRECISIONS:

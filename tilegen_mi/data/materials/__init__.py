@@ -47,8 +47,8 @@ def generate(cls: str, g: torch.Generator, res: int, feature_scale: float = 1.0)
     name = get_class(cls).name
     if res < 16:
         raise InputError(f"resolution {res} is too small; use 16 or more (typically 64-512)")
-    if not 0.25 <= float(feature_scale) <= 16:
-        raise InputError(f"feature_scale must be in [0.25, 16], got {feature_scale!r}")
+    if not 0.1 <= float(feature_scale) <= 16:
+        raise InputError(f"feature_scale must be in [0.1, 16], got {feature_scale!r}")
     with N.use_feature_scale(feature_scale):
         out = GENERATORS[name](g, res)
     for k in ("albedo", "height", "roughness", "metallic", "pattern", "color_pattern"):
