@@ -175,19 +175,29 @@ def weights_info(checks: list) -> dict:
     missing = [c for c in CLASSES if not found.get(c, {}).get("readable")]
     _check(checks, "generator checkpoints", not missing,
            f"{d}: {', '.join(found) or 'none'}" + (f" (missing: {', '.join(missing)})" if missing else ""),
-           "train one with `tilegen train` (see `tilegen train --help`); generate/capture need the class's checkpoint",
-           level="warning")
+           "reinstall tilegen_mi (the wheel ships tilegen_mi/weights/*.safetensors), unset TILEGEN_WEIGHTS, or "
+           "train one with `tilegen train CLASS --procedural --out runs/CLASS` and ship it with `--export`")
     return {"dir": str(d), "found": found, "missing": missing}
 
 
 def scenes_info(checks: list) -> dict:
+    """The shipped Mitsuba scenes (``tilegen_mi/scenes`` in a wheel, ``scenes/`` in a checkout): every file
+    of :data:`tilegen_mi.render.scenes.REQUIRED_SCENE_FILES` must be there (render, capture and demo read them)."""
     from .util import scenes_dir
 
     d = scenes_dir()
     xml = sorted(p.name for p in d.glob("*.xml")) if d.is_dir() else []
-    _check(checks, "scenes", bool(xml), f"{d}: {', '.join(xml) or 'no .xml files'}",
-           "run from a tilegen_mi checkout (scenes/ lives at its top level) or set TILEGEN_ROOT", level="warning")
-    return {"dir": str(d), "files": xml}
+    try:
+        from .render.scenes import missing_scene_files
+
+        missing = missing_scene_files(d)
+    except Exception as e:  # pragma: no cover - the package itself is broken
+        missing = [f"(cannot check: {e})"]
+    _check(checks, "scenes", not missing,
+           f"{d}: {', '.join(xml) or 'no .xml files'}" + (f" (missing: {', '.join(missing)})" if missing else ""),
+           "reinstall tilegen_mi with `pip install .` from a complete checkout (the wheel carries tilegen_mi/scenes/), "
+           "or set TILEGEN_ROOT to a checkout that has scenes/")
+    return {"dir": str(d), "files": xml, "missing": missing}
 
 
 def _signal_name(rc: int) -> str:

@@ -10,8 +10,15 @@ For every seed the command writes ``OUT/<class>_seed<NNNN>/``, a material folder
 
 Conditional classes (tile, leather) take ``--pattern FILE`` (grey/RGB/16-bit PNG, JPEG or EXR; 1 = brick
 face, 0 = mortar for tiles). Without it, a procedural pattern from :mod:`tilegen_mi.data` is drawn per seed
-at the model's training resolution and tiled to ``--size`` (so features keep their trained pixel size).
-A pattern or ``--size`` k times the training resolution gives maps k times larger (fully convolutional).
+directly at ``--size`` (one layout over the whole material, not a small pattern repeated). The procedural
+layouts are defined in fractions of the tile (a fixed number of brick rows / crease lines per tile), so at
+``--size`` k times the training resolution the bricks and creases are k times larger in pixels than the
+ones the model was trained on; pass a pattern of your own to control the feature size. A pattern or
+``--size`` k times the training resolution gives maps k times larger (fully convolutional).
+
+The model argument is a class name (the shipped model) unless it contains a path separator or ends in
+``.safetensors``; ``--generator PATH`` names a file or run folder explicitly. A folder that happens to be
+called ``metal`` in the working directory is therefore never mistaken for the model.
 """
 from __future__ import annotations
 
@@ -24,17 +31,90 @@ from .errors import InputError, OutputError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("material_class", metavar="CLASS", help="tile, leather, stone or metal (shipped model), or "
-                                                           "a generator .safetensors / run folder")
+    p.add_argument("material_class", metavar="CLASS", help="tile, leather, stone or metal (shipped model), or a "
+                                                           "path (with a '/' or ending in .safetensors)")
+    p.add_argument("--generator", metavar="PATH", help="generator .safetensors or run folder (instead of the "
+                                                       "shipped model of CLASS)")
     p.add_argument("--pattern", metavar="FILE", help="condition pattern image (conditional classes)")
     p.add_argument("--seeds", default="0-7", help="seeds, e.g. 0-7 or 1,5,9 (default 0-7)")
     p.add_argument("--size", type=int, help="output size in pixels (default: the pattern's size, or the "
-                                            "training resolution); rounded to a multiple the model supports")
+                                            "training resolution); rounded to a multiple the model supports. "
+                                            "Without --pattern the procedural layout is drawn at this size with "
+                                            "a fixed brick/crease count per tile, so features grow with --size")
     p.add_argument("--truncation", type=float, default=1.0, help="truncation psi toward w_avg (default 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--no-tiled", action="store_true", help="skip the 2x2 tiled Mitsuba preview")
     p.add_argument("--tiled-res", type=int, default=512, help="tiled preview resolution (default 512)")
     p.add_argument("--spp", type=int, default=16, help="samples per pixel of the tiled preview (default 16)")
+    p.add_argument("--export", metavar="FORMATS", help="also export every material (gltf | mtlx | usd | mitsuba | "
+                                                       "all, or a comma list) into OUT/export/<material>/")
+
+
+def load_model(name: str, generator: str | None = None):
+    """The generator for ``tilegen generate/capture/edit``: ``generator`` (a path) when given; ``name`` as a
+    path only when it contains a path separator or ends in ``.safetensors``; otherwise the shipped model of
+    class ``name`` (so a folder named like a class in the working directory is never picked up).
+
+    Returns:
+        (G, meta) as :func:`tilegen_mi.nets.load_generator`; ``G.source["name"]`` is ``name`` for shipped models.
+    """
+    import os
+
+    from .errors import InputFileNotFound
+    from .nets import load_generator
+    from .util import weights_dir
+
+    try:
+        if generator:
+            return load_generator(generator)
+        if "/" in name or os.sep in name or name.endswith(".safetensors"):
+            return load_generator(name)
+        path = weights_dir() / f"{name}.safetensors"
+        if not path.is_file():
+            have = sorted(q.stem for q in weights_dir().glob("*.safetensors")) if weights_dir().is_dir() else []
+            raise InputFileNotFound(f"no shipped model {name!r}: {path} is missing (shipped: {have or 'none'}); "
+                                    f"pass a class name, a path such as ./{name}/ or --generator PATH, or "
+                                    f"reinstall tilegen_mi (`tilegen doctor` checks the weights)")
+        G, meta = load_generator(path)
+    except InputFileNotFound:
+        raise
+    except FileNotFoundError as e:
+        raise InputFileNotFound(str(e)) from None
+    G.source["name"] = name
+    return G, meta
+
+
+def write_material_folder(mat, folder, pattern=None, tiled: bool = True, tiled_res: int = 512, spp: int = 16,
+                          seed: int = 0, extra_meta: dict | None = None, light_scale: float = 1.0) -> str | None:
+    """Write a material folder with its previews, as ``tilegen generate`` does for every seed: the maps
+    (:func:`~tilegen_mi.maps.io.save_material`), ``flash.png``, ``pattern.png`` (when given) and
+    ``tiled_2x2.png`` (Mitsuba, or the built-in renderer when Mitsuba cannot run). Returns how the tiled
+    preview was made (None without it)."""
+    from .maps.color import tonemap
+    from .maps.images import save_image
+    from .maps.io import save_material
+    from .render import render_flash
+    from .sheets import flash_display
+
+    folder = Path(folder)
+    save_material(mat, folder, extra_meta=extra_meta)
+    save_image(folder / "flash.png", flash_display(mat))
+    if pattern is not None:
+        save_image(folder / "pattern.png", pattern[0])
+    if not tiled:
+        return None
+    try:
+        from .render import render_tiled
+
+        img = render_tiled(mat, n=2, res=tiled_res, spp=spp, seed=int(seed), light_scale=light_scale)
+        note = "mitsuba render_tiled (scenes/preview.xml)"
+    except Exception as e:  # Mitsuba unavailable: still give a tiled preview
+        import torch.nn.functional as F
+
+        img = F.interpolate(render_flash(mat.tile(2), light_scale), size=(tiled_res, tiled_res), mode="area")
+        note = f"built-in renderer on 2x2 tiled maps (Mitsuba failed: {e})"
+    save_image(folder / "tiled_2x2.png", tonemap(img))
+    return note
 
 
 def round_size(n: int, multiple: int) -> int:
@@ -42,15 +122,15 @@ def round_size(n: int, multiple: int) -> int:
     return max(multiple, int(round(n / multiple)) * multiple)
 
 
-def procedural_pattern(cls: str, seed: int, train_res: int, size: int):
-    """A (1, 1, size, size) procedural pattern drawn at ``train_res`` and tiled (size % train_res == 0)."""
+def procedural_pattern(cls: str, seed: int, size: int):
+    """A (1, 1, size, size) procedural pattern drawn directly at ``size`` (one layout per material; its
+    features are fractions of the tile, so they scale with ``size``)."""
     from .data import sample_material
 
-    _, pat = sample_material(cls, seed, res=train_res)
+    _, pat = sample_material(cls, seed, res=size)
     if pat is None:
         raise InputError(f"class {cls!r} has no procedural pattern; pass --pattern FILE or a conditional class")
-    k = size // train_res
-    return pat[:1].float().repeat(1, 1, k, k)
+    return pat[:1].float()
 
 
 def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedural_class: str | None = None):
@@ -65,8 +145,8 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
     for seed in seeds:
         pat = pattern
         if cfg.conditional and pat is None:
-            n = round_size(size or cfg.res, cfg.res)
-            pat = procedural_pattern(procedural_class or cfg.material_class, seed, cfg.res, n)
+            n = round_size(size or cfg.res, cfg.total_stride)
+            pat = procedural_pattern(procedural_class or cfg.material_class, seed, n)
         out_size = tuple(pat.shape[-2:]) if cfg.conditional else round_size(size or cfg.res, cfg.res)
         g = torch.Generator().manual_seed(int(seed))
         z = torch.randn(1, G.z_dim, generator=g)
@@ -79,23 +159,24 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
 def run(args) -> int:
     import torch
 
-    from .maps.color import tonemap
-    from .maps.io import save_material
-    from .maps.images import load_pattern, save_image
-    from .nets import load_generator
-    from .render import render_flash
-    from .sheets import flash_display
+    from .maps.images import load_pattern
+    from .preflight import check_export_formats, check_out_dir
     from .util import parse_seeds, progress, write_json
 
     for flag, value in (("--size", args.size), ("--tiled-res", args.tiled_res), ("--spp", args.spp)):
         if value is not None and value < 1:
             raise InputError(f"{flag} must be a positive integer, got {value}")
+    export = check_export_formats(getattr(args, "export", None))
+    out = check_out_dir(args.out)
+    if not args.no_tiled:
+        from .render.scenes import check_scene
+
+        check_scene("preview")
     torch.set_num_threads(1)
-    G, meta = load_generator(args.material_class)
+    G, meta = load_model(args.material_class, getattr(args, "generator", None))
     cfg = G.cfg
     cls = cfg.material_class or Path(args.material_class).stem
     seeds = parse_seeds(args.seeds)
-    out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -111,39 +192,30 @@ def run(args) -> int:
             pattern = load_pattern(args.pattern, size=n)
         pattern_source = str(args.pattern)
     elif cfg.conditional:
-        pattern_source = f"procedural ({cls}, drawn per seed at {cfg.res} px, tiled)"
-        print(f"no --pattern given: using a procedural {cls} pattern per seed", file=sys.stderr)
+        n = round_size(args.size or cfg.res, cfg.total_stride)
+        pattern_source = f"procedural ({cls}, drawn per seed at {n} px)"
+        print(f"no --pattern given: using a procedural {cls} pattern per seed, drawn at {n} px", file=sys.stderr)
     if args.size and not cfg.conditional and args.size % cfg.res:
         print(f"--size {args.size} rounded to {round_size(args.size, cfg.res)} (multiple of {cfg.res})",
               file=sys.stderr)
     tiled_note = None
-    written = []
+    written, exported = [], {}
     for seed, x, pat in progress(generate(G, seeds, pattern, args.size, args.truncation, cls), total=len(seeds),
                                  desc=f"generate {cls}"):
         mat = G.to_material(x, model=meta.get("path"), seed=int(seed), truncation=args.truncation,
                             pattern=pattern_source)
         folder = out / f"{cls}_seed{seed:04d}"
-        save_material(mat, folder, extra_meta={"generator_kimg": meta.get("kimg")})
-        save_image(folder / "flash.png", flash_display(mat))
-        if pat is not None:
-            save_image(folder / "pattern.png", pat[0])
-        if not args.no_tiled:
-            try:
-                from .render import render_tiled
+        tiled_note = write_material_folder(mat, folder, pat, not args.no_tiled, args.tiled_res, args.spp, int(seed),
+                                           extra_meta={"generator_kimg": meta.get("kimg")})
+        if export:
+            from .export import export_material
 
-                img = render_tiled(mat, n=2, res=args.tiled_res, spp=args.spp, seed=int(seed))
-                tiled_note = "mitsuba render_tiled (scenes/preview.xml)"
-            except Exception as e:  # Mitsuba unavailable: still give a tiled preview
-                import torch.nn.functional as F
-
-                t = mat.tile(2)
-                img = F.interpolate(render_flash(t), size=(args.tiled_res, args.tiled_res), mode="area")
-                tiled_note = f"built-in renderer on 2x2 tiled maps (Mitsuba failed: {e})"
-            save_image(folder / "tiled_2x2.png", tonemap(img))
+            exported[folder.name] = {k: str(v) for k, v in
+                                     export_material(folder, export, out / "export" / folder.name).items()}
         written.append(str(folder))
     write_json(out / "generate.json", {"class": cls, "model": meta.get("path"), "kimg": meta.get("kimg"),
                                        "seeds": seeds, "truncation": args.truncation, "pattern": pattern_source,
                                        "size": list(x.shape[-2:]), "tiled_preview": tiled_note,
-                                       "materials": written})
+                                       "materials": written, **({"export": exported} if export else {})})
     print(json.dumps({"out": str(out), "materials": len(written), "size": list(x.shape[-2:])}))
     return 0

@@ -117,7 +117,12 @@ def repo_root() -> Path:
 
 
 def scenes_dir() -> Path:
-    return repo_root() / "scenes"
+    """The shipped Mitsuba scenes: ``$TILEGEN_ROOT/scenes`` when set, else ``tilegen_mi/scenes`` inside an
+    installed wheel, else the checkout's top-level ``scenes/`` (editable installs and a plain checkout)."""
+    if os.environ.get("TILEGEN_ROOT"):
+        return repo_root() / "scenes"
+    packaged = Path(__file__).resolve().parent / "scenes"
+    return packaged if (packaged / "flash.xml").is_file() else repo_root() / "scenes"
 
 
 def weights_dir() -> Path:

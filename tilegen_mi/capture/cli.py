@@ -71,6 +71,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-shift", action="store_true", help="disable the random translations on odd steps")
     p.add_argument("--no-tiled", action="store_true", help="skip the 2x2 tiled preview render")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--export", default=None, metavar="FORMATS",
+                   help="also export the material (gltf | mtlx | usd | mitsuba | all, or a comma list) into OUT/export/")
+
+
+def preflight(args, options: CaptureOptions) -> list:
+    """Everything the capture will write or read after optimising, checked before it starts: the output
+    folder, the export formats and every scene (the capture scene for Mitsuba, the tiled preview scene)."""
+    from ..preflight import check_export_formats, check_out_dir
+    from ..render.scenes import check_scene
+
+    export = check_export_formats(args.export)
+    check_out_dir(args.out)
+    if options.renderer == "mitsuba":
+        check_scene(options.scene or "flash")
+    if not args.no_tiled:
+        check_scene("preview")
+    return export
 
 
 def options_from_args(args) -> CaptureOptions:
@@ -94,18 +111,24 @@ def run(args) -> int:
         raise InputFileNotFound(f"--scene {args.scene}: no such scene file")
     out = os.path.abspath(args.out)
     guard_out(out)  # fail before the optimisation, not after it
+    export = preflight(args, options)
     note = lambda m: print(m, file=sys.stderr)  # noqa: E731
     photo, pattern, info = load_inputs(args.photo, args.cls, args.pattern, size=options.size,
                                        method=options.method, scale=options.scale, notice=note)
     G = None
     if options.method == "gan":
-        from ..nets import load_generator
+        from ..generate import load_model
 
-        G, _ = load_generator(args.generator or args.cls)
+        G, _ = load_model(args.cls, args.generator)
     res = capture(photo, args.cls, pattern=pattern, generator=G, options=options)
     for e in res.events:
         note(f"notice: {e}")
     write_outputs(res, out, inputs=info, tiled=not args.no_tiled)
+    if export:
+        from ..export import export_material
+
+        for fmt, path in export_material(os.path.join(out, "material"), export, os.path.join(out, "export")).items():
+            note(f"export {fmt}: {path}")
     print(f"captured {args.cls} ({options.method}) -> {out}  final loss {res.final['total']:.4g} "
           f"(style {res.final['style']:.4g}, L1 {res.final['l1']:.4g}), {res.timings['total']:.1f} s; "
           f"open {os.path.join(out, 'report.html')}")

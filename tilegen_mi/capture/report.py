@@ -12,6 +12,7 @@ replaces ``out_dir`` only when complete, so an interrupted capture leaves no hal
       loss.png       loss curves
       report.html    everything on one page (images referenced relatively)
       run.json       options, versions, seed, timings, final losses, tileability, loss history
+      latent.safetensors (+ latent.json)  GAN method: the optimised latent, for `tilegen edit` (capture/latent.py)
 """
 from __future__ import annotations
 
@@ -307,6 +308,11 @@ def write_outputs(result, out_dir: str | os.PathLike, inputs: Optional[dict] = N
         for k in ("albedo", "height", "roughness", "metallic", "normal"):
             if (tmp / "material" / f"{k}.png").is_file():
                 files[k] = f"material/{k}.png"
+        if result.latent is not None:  # the editable latent (tilegen edit), see capture/latent.py
+            from .latent import LATENT_FILE, save_capture_latent
+
+            save_capture_latent(tmp / LATENT_FILE, result, inputs)
+            record["latent"] = LATENT_FILE
         save_image(tmp / "target.png", result.target)
         files["target"] = "target.png"
         if result.pattern is not None:

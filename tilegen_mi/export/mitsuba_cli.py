@@ -7,7 +7,8 @@ Every argument is passed through unchanged, e.g.::
     tilegen mitsuba -m llvm_ad_rgb scenes/flash.xml -Dbsdf=principled -Dtexdir=$PWD/out/mat0_export -o f.exr
 
 The child gets ``DRJIT_LIBLLVM_PATH`` and loads the library's runtime (the ``karellen-llvm-core`` libc++)
-before Dr.Jit starts, as :func:`tilegen_mi._llvm.ensure_llvm` does in this process.
+before Dr.Jit starts, as :func:`tilegen_mi._llvm.ensure_llvm` does in this process, and ``-a <shipped scene
+folder>``, so includes such as ``bsdfs/principled.xml`` of a copied ``flash.xml`` resolve from any directory.
 """
 from __future__ import annotations
 
@@ -40,7 +41,10 @@ def command(args: list[str]) -> tuple[list[str], dict]:
     choice = ensure_llvm()
     env = dict(os.environ)
     env["DRJIT_LIBLLVM_PATH"] = choice.path
-    return [sys.executable, "-c", _BOOT, ":".join(choice.preload), *args], env
+    from ..util import scenes_dir
+
+    # the shipped scene folder joins the search path, so scenes/*.xml copied anywhere find bsdfs/, lights/, textures/
+    return [sys.executable, "-c", _BOOT, ":".join(choice.preload), "-a", str(scenes_dir()), *args], env
 
 
 def run_mitsuba(args: list[str], **kw) -> subprocess.CompletedProcess:

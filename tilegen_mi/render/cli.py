@@ -52,7 +52,7 @@ def run(args) -> int:
     import torch
 
     from ..maps import load_material, save_image
-    from .scenes import resolve_scene, scene_defaults
+    from .scenes import check_scene, resolve_scene, scene_defaults
 
     torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
     out = Path(args.out)
@@ -60,6 +60,30 @@ def run(args) -> int:
         raise InputError(f"--out {out}: use a .exr, .png or .jpg file name")
     if args.tile < 1:
         raise InputError(f"--tile must be >= 1, got {args.tile}")
+    used = "built-in flash renderer (lambert_ggx model, co-located point light)"
+    if args.renderer == "mitsuba":  # resolve the scene, its includes and files before loading the maps
+        scene = args.scene or ("preview" if args.tile > 1 else "flash")
+        declared = scene_defaults(resolve_scene(scene))
+        params = _parse_sets(args.set)
+        for name, value in (("light", args.light), ("bsdf", args.bsdf)):
+            if value is not None:
+                if name not in declared:
+                    raise SceneError(f"--{name} {value}: scene {resolve_scene(scene)} declares no '{name}' "
+                                     f"parameter (no <default name=\"{name}\">); edit the XML instead or add "
+                                     f"the parameter, see docs/scenes.md")
+                params[name] = value
+        if "tile" in declared:
+            params.setdefault("tile", str(args.tile))
+            if "wrap" in declared and args.tile > 1:
+                params.setdefault("wrap", "repeat")
+        elif args.tile > 1:
+            raise SceneError(f"--tile {args.tile}: scene {resolve_scene(scene)} declares no 'tile' parameter; "
+                             f"use --scene preview, see docs/scenes.md")
+        info = check_scene(scene, params)
+        files = {p.parent.name: p for p in info["includes"]}
+        used = (f"scene {info['path']}; bsdf {info['bsdf'] or '(in the XML)'}"
+                + (f" ({files['bsdfs']})" if "bsdfs" in files else "")
+                + f"; light {info['light'] or '(in the XML)'}" + (f" ({files['lights']})" if "lights" in files else ""))
     material = load_material(args.material)
     if args.height_scale is not None:
         material = material.replace(height_scale=float(args.height_scale))
@@ -78,24 +102,11 @@ def run(args) -> int:
         else:
             from .mitsuba import MitsubaRenderer
 
-            scene = args.scene or ("preview" if args.tile > 1 else "flash")
-            declared = scene_defaults(resolve_scene(scene))
-            params = _parse_sets(args.set)
-            for name, value in (("light", args.light), ("bsdf", args.bsdf)):
-                if value is not None:
-                    if name not in declared:
-                        raise SceneError(f"scene {scene} declares no '{name}' parameter; edit the XML instead")
-                    params[name] = value
-            if "tile" in declared:
-                params.setdefault("tile", str(args.tile))
-                if "wrap" in declared and args.tile > 1:
-                    params.setdefault("wrap", "repeat")
-            elif args.tile > 1:
-                raise SceneError(f"scene {scene} declares no 'tile' parameter; use --scene preview")
             r = MitsubaRenderer(scene, res=res, spp=args.spp, integrator=args.integrator, seed=args.seed, **params)
             img = r(material, seed=args.seed, light_scale=args.light_scale)
     dt = time.perf_counter() - t0
     save_image(out, img[0], linear=True)
     print(f"wrote {out} ({res}x{res}, {args.renderer}, {dt:.2f} s, mean linear radiance {float(img.mean()):.4f})",
           file=sys.stderr)
+    print(f"used {used}", file=sys.stderr)
     return 0

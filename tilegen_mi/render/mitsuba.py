@@ -18,7 +18,7 @@ from ..backend import mitsuba, on_variant_set
 from ..errors import InputError, SceneError
 from ..maps.material import Material
 from .mitsuba_bsdf import register as register_bsdf
-from .scenes import resolve_scene, scene_defaults, scene_text, sky_envmap_path
+from .scenes import check_scene, load_scene, resolve_scene, scene_defaults, scene_text, sky_envmap_path
 
 on_variant_set(register_bsdf)  # lambert_ggx exists in every variant the package sets
 
@@ -146,10 +146,7 @@ class MitsubaRenderer:
         self.max_depth = int(max_depth)
         self._calls = 0
         self.scene_params = self._scene_arguments(scene_params, integrator)
-        try:
-            self.scene = self.mi.load_file(str(self.scene_path), **self.scene_params)
-        except Exception as e:  # Mitsuba raises RuntimeError with the parser's message
-            raise SceneError(f"cannot load scene {self.scene_path} with {self.scene_params}: {e}") from e
+        self.scene = load_scene(self.scene_path, self.scene_params, self.mi)
         self.integrator = self._make_integrator(integrator)
         self.params = self.mi.traverse(self.scene)
         self.texture_keys: dict[str, tuple[str, int]] = {}
@@ -182,7 +179,7 @@ class MitsubaRenderer:
         unknown = [k for k in given if k not in declared]
         if unknown:
             raise SceneError(f"scene {self.scene_path.name} declares no parameter(s) {unknown}; "
-                             f"declared: {sorted(declared)}")
+                             f"declared: {sorted(declared)}; see docs/scenes.md")
         args = {k: str(v) for k, v in given.items()}
         auto = {}
         if "res" in declared and self.res is not None:
@@ -191,12 +188,7 @@ class MitsubaRenderer:
             auto["spp"] = str(self.spp)
         if "integrator" in declared and isinstance(integrator, str) and integrator in INTEGRATORS:
             auto["integrator"] = integrator
-        light = args.get("light", declared.get("light"))
-        if light is not None and "light" in declared:
-            lf = self.scene_path.parent / "lights" / f"{light}.xml"
-            if "$light" in self.scene_path.read_text() and not lf.is_file():
-                have = sorted(p.stem for p in (self.scene_path.parent / "lights").glob("*.xml"))
-                raise InputError(f"unknown light {light!r}: {lf} does not exist (available: {have})")
+        check_scene(self.scene_path, args)  # includes, files and $parameters, through the scene search path
         merged = {**declared, **auto, **args}
         text = scene_text(self.scene_path, merged)
         if "envmap" in declared and "envmap" not in args and "$envmap" in text:

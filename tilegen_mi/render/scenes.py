@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -13,10 +14,19 @@ from ..backend import mitsuba
 from ..errors import InputFileNotFound, SceneError
 from ..util import atomic_path, scenes_dir
 
-__all__ = ["BUILTIN_SCENES", "cache_dir", "resolve_scene", "scene_defaults", "scene_text",
-           "write_placeholder_textures", "procedural_sky", "sky_envmap_path", "available_lights", "available_bsdfs"]
+__all__ = ["BUILTIN_SCENES", "REQUIRED_SCENE_FILES", "cache_dir", "resolve_scene", "scene_defaults", "scene_text",
+           "scene_search_path", "find_scene_file", "use_scene_search_path", "check_scene", "load_scene",
+           "missing_scene_files", "write_placeholder_textures", "procedural_sky", "sky_envmap_path",
+           "available_lights", "available_bsdfs"]
 
 BUILTIN_SCENES = ("flash", "preview")
+#: what ``tilegen render``, ``capture`` and ``demo`` read from the shipped scene folder
+REQUIRED_SCENE_FILES = ("flash.xml", "preview.xml", "bsdfs/lambert_ggx.xml", "bsdfs/principled.xml",
+                        "bsdfs/roughconductor.xml", "lights/point.xml", "lights/moved.xml", "lights/area.xml",
+                        "lights/envmap.xml", "textures/albedo.exr", "textures/roughness.exr", "textures/alpha.exr",
+                        "textures/metallic.exr", "textures/normal.exr", "textures/height.exr")
+DOCS = "see docs/scenes.md"
+_PARAM = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
 
 
 def cache_dir() -> Path:
@@ -37,8 +47,145 @@ def resolve_scene(scene: str | os.PathLike | None) -> Path:
     else:
         path = Path(s).expanduser()
     if not path.is_file():
+        if s in BUILTIN_SCENES:
+            raise InputFileNotFound(f"shipped scene {path} not found: the installation lacks its scenes; "
+                                    f"reinstall tilegen_mi (`pip install .` builds them into the wheel) and run "
+                                    f"`tilegen doctor`")
         raise InputFileNotFound(f"scene file {path} not found; pass one of {BUILTIN_SCENES} or an XML path")
     return path.resolve()
+
+
+def missing_scene_files(folder: str | os.PathLike | None = None) -> list[str]:
+    """The :data:`REQUIRED_SCENE_FILES` absent from ``folder`` (default: the shipped scene folder)."""
+    d = Path(folder) if folder is not None else scenes_dir()
+    return [f for f in REQUIRED_SCENE_FILES if not (d / f).is_file()]
+
+
+def scene_search_path(scene_path: str | os.PathLike | None = None) -> list[Path]:
+    """Folders relative file names of a scene are looked up in, in order (as Mitsuba's file resolver does after
+    :func:`use_scene_search_path`): the scene's own folder, the working directory, then the shipped scene
+    folder (so a copy of ``flash.xml`` anywhere still finds ``bsdfs/``, ``lights/`` and ``textures/``)."""
+    out: list[Path] = []
+    first = [Path(scene_path).resolve().parent] if scene_path is not None else []
+    for d in first + [Path.cwd().resolve(), scenes_dir().resolve()]:
+        if d not in out:
+            out.append(d)
+    return out
+
+
+def find_scene_file(name: str, scene_path: str | os.PathLike | None = None) -> Path | None:
+    """``name`` (absolute, or relative to a folder of :func:`scene_search_path`) as an existing file, or None."""
+    p = Path(name).expanduser()
+    if p.is_absolute():
+        return p if p.is_file() else None
+    for d in scene_search_path(scene_path):
+        if (d / p).is_file():
+            return d / p
+    return None
+
+
+def use_scene_search_path(mi=None) -> None:
+    """Append the shipped scene folder to Mitsuba's file resolver (once), after the scene's own folder
+    (which Mitsuba puts first while it loads a file) and the working directory."""
+    mi = mi or mitsuba()
+    fr = mi.file_resolver() if hasattr(mi, "file_resolver") else mi.Thread.thread().file_resolver()
+    d = str(scenes_dir().resolve())
+    if d not in [str(p) for p in fr]:
+        fr.append(d)
+
+
+def _substitute(text: str, params: dict[str, str]) -> str:
+    return _PARAM.sub(lambda m: str(params.get(m.group(1), m.group(0))), text)
+
+
+def _scene_files(path: Path, params: dict, root_path: Path, depth: int = 0):
+    """Yield (file, element, attribute value) of every include and every ``filename`` string of a scene."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as e:
+        raise SceneError(f"scene file {path} is not valid XML: {e}") from e
+    yield path, root, None
+    for el in root.iter():
+        if el.tag == "include" or (el.tag == "string" and el.get("name") == "filename"):
+            raw = el.get("filename") if el.tag == "include" else el.get("value")
+            yield path, el, raw or ""
+            if el.tag == "include" and depth < 8:
+                found = find_scene_file(_substitute(raw or "", params), root_path)
+                if found is not None:
+                    yield from _scene_files(found, params, root_path, depth + 1)
+
+
+def check_scene(scene=None, params: dict | None = None) -> dict:
+    """Check a scene before any long work: the file, its ``$parameters``, its includes and the files they
+    name, looked up through :func:`scene_search_path` (as the renderer's Mitsuba file resolver does).
+
+    Args:
+        scene: ``None``/``"flash"``, ``"preview"`` or an XML path.
+        params: values that will be passed (they must be declared by a ``<default>``).
+
+    Returns:
+        ``{"path", "params" (declared defaults merged with params), "includes" [paths], "bsdf", "light"}``.
+
+    Raises:
+        InputFileNotFound: no such scene file.
+        SceneError: undeclared parameters, missing includes or files; the message names them and the fix.
+    """
+    path = resolve_scene(scene)
+    declared = scene_defaults(path)
+    params = {k: str(v) for k, v in (params or {}).items()}
+    unknown = sorted(k for k in params if k not in declared)
+    if unknown:
+        raise SceneError(f"scene {path} declares no parameter(s) {unknown} (declared: {sorted(declared)}); add "
+                         f'<default name="..." value="..."/> lines to it or drop the option; {DOCS}')
+    merged = {**declared, **params}
+    includes, used, missing = [], set(), []
+    for src, el, raw in _scene_files(path, merged, path):
+        if raw is None:  # the file itself: every $name in its attributes
+            for e in el.iter():
+                for v in e.attrib.values():
+                    used.update((m, src) for m in _PARAM.findall(v))
+            continue
+        name = _substitute(raw, merged)
+        if "$" in name:
+            continue  # reported as an undeclared parameter below
+        found = find_scene_file(name, path)
+        if el.tag == "include":
+            if found is None:
+                missing.append((src, "include", name))
+            else:
+                includes.append(found)
+        elif found is None and not name.startswith("$") and not os.path.isabs(os.path.expanduser(name)) \
+                and "envmap" not in raw:
+            missing.append((src, "file", name))
+    undeclared = sorted({(n, s.name) for n, s in used if n not in merged})
+    if undeclared:
+        names = ", ".join(f"${n} (in {f})" for n, f in undeclared)
+        raise SceneError(f"scene {path} uses {names} but declares no <default> for it; add "
+                         f'<default name="{undeclared[0][0]}" value="..."/> (the shipped scenes declare res, spp, '
+                         f"integrator, bsdf, light, tile, wrap, filter, texdir, envmap); {DOCS}")
+    for src, kind, name in missing:
+        where = " or ".join(str(d) for d in scene_search_path(path))
+        hint = ""
+        top = name.split("/")[0]
+        if kind == "include" and top in ("lights", "bsdfs"):
+            have = sorted({p.stem for d in scene_search_path(path) for p in (d / top).glob("*.xml")})
+            hint = f" (available {top}: {have})"
+        raise SceneError(f"scene {src}: {kind} {name!r} not found in {where}{hint}; fix the name or the "
+                         f"{'light/bsdf option' if hint else 'texdir parameter'}, or put the file beside the "
+                         f"scene; {DOCS}")
+    return {"path": path, "params": merged, "includes": includes, "bsdf": merged.get("bsdf"),
+            "light": merged.get("light")}
+
+
+def load_scene(path: str | os.PathLike, params: dict[str, str], mi=None):
+    """``mi.load_file`` with the shipped scene folder on the search path; failures become SceneError."""
+    mi = mi or mitsuba()
+    use_scene_search_path(mi)
+    try:
+        return mi.load_file(str(path), **params)
+    except Exception as e:  # Mitsuba raises RuntimeError with the parser's message
+        raise SceneError(f"cannot load scene {path} with {params}: {str(e).strip().splitlines()[-1] if str(e).strip() else e}; "
+                         f"{DOCS}") from e
 
 
 def scene_defaults(path: str | os.PathLike) -> dict[str, str]:
@@ -63,8 +210,8 @@ def scene_text(path: Path, params: dict[str, str], depth: int = 0) -> str:
         fn = inc.get("filename") or ""
         for k, v in params.items():
             fn = fn.replace(f"${k}", str(v))
-        p = (path.parent / fn)
-        if p.is_file():
+        p = find_scene_file(fn, path)
+        if p is not None:
             text += "\n" + scene_text(p, params, depth + 1)
     return text
 
@@ -142,10 +289,10 @@ def sky_envmap_path(width: int = 256, height: int = 128) -> Path:
 
 
 def available_lights(scene=None) -> list[str]:
-    """Names of the light files next to a scene (``lights/*.xml``)."""
-    return sorted(p.stem for p in (resolve_scene(scene).parent / "lights").glob("*.xml"))
+    """Names of the light files a scene can include (``lights/*.xml`` beside it or in the shipped folder)."""
+    return sorted({p.stem for d in scene_search_path(resolve_scene(scene)) for p in (d / "lights").glob("*.xml")})
 
 
 def available_bsdfs(scene=None) -> list[str]:
-    """Names of the material model files next to a scene (``bsdfs/*.xml``)."""
-    return sorted(p.stem for p in (resolve_scene(scene).parent / "bsdfs").glob("*.xml"))
+    """Names of the material model files a scene can include (``bsdfs/*.xml``, see :func:`available_lights`)."""
+    return sorted({p.stem for d in scene_search_path(resolve_scene(scene)) for p in (d / "bsdfs").glob("*.xml")})

@@ -1,0 +1,76 @@
+#!/usr/bin/env bash
+# Build the wheel, install it (not editable) into a fresh virtual environment and use it from a folder
+# outside the checkout: `tilegen doctor`, `tilegen generate` + `tilegen render` of the generated material,
+# a short `tilegen capture` (Mitsuba in the loop) and `tilegen edit` of it. Exits non-zero with a
+# "[wheel] FAILED: ..." line when any step fails. Called by .ci/run after the tests.
+#
+#   bash scripts/wheel_check.sh            # uses python3 (or $PYTHON) for the fresh environment
+#   KEEP=1 bash scripts/wheel_check.sh     # keep the temporary folder for inspection
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PY="${PYTHON:-python3}"
+WORK="$(mktemp -d "${TMPDIR:-/tmp}/tilegen-wheel.XXXXXX")"
+T0=$(date +%s)
+STEP="start"
+LOG="$WORK/step.log"
+cleanup() {
+  rc=$?
+  if [ $rc -ne 0 ]; then
+    echo "[wheel] FAILED: $STEP (exit $rc); last lines of its output:" >&2
+    tail -25 "$LOG" >&2 || true
+    echo "[wheel] FAILED: $STEP — the installed wheel does not work; files kept in $WORK" >&2
+  elif [ -z "${KEEP:-}" ]; then
+    rm -rf "$WORK"
+  fi
+  exit $rc
+}
+trap cleanup EXIT
+step() {  # step NAME CMD...: run CMD with its output in $LOG, print one line with the time it took
+  STEP="$1"; shift
+  local t=$(date +%s)
+  "$@" >"$LOG" 2>&1
+  echo "[wheel] ok: $STEP ($(( $(date +%s) - t )) s)" >&2
+}
+
+step "build the wheel" "$PY" -m pip wheel --no-deps -q -w "$WORK/dist" "$ROOT"
+WHEEL="$(ls "$WORK"/dist/tilegen_mi-*.whl)"
+STEP="wheel contents"
+"$PY" - "$WHEEL" <<'EOF'
+import sys, zipfile
+names = set(zipfile.ZipFile(sys.argv[1]).namelist())
+need = ["tilegen_mi/scenes/flash.xml", "tilegen_mi/scenes/preview.xml", "tilegen_mi/scenes/bsdfs/lambert_ggx.xml",
+        "tilegen_mi/scenes/lights/point.xml", "tilegen_mi/scenes/textures/albedo.exr",
+        "tilegen_mi/weights/tile.safetensors", "tilegen_mi/weights/stone.safetensors"]
+missing = [n for n in need if n not in names]
+if missing:
+    sys.exit(f"the wheel lacks {missing}")
+EOF
+step "fresh virtual environment" "$PY" -m venv "$WORK/venv"
+VPY="$WORK/venv/bin/python"
+# the CPU torch wheel first (an unpinned torch would pull a CUDA build), then the wheel and its dependencies
+step "install torch==2.13.0 (CPU)" "$VPY" -m pip install -q "torch==2.13.0"
+step "install the wheel" "$VPY" -m pip install -q "$WHEEL"
+TILEGEN="$WORK/venv/bin/tilegen"
+RUN="$WORK/run"
+mkdir -p "$RUN"
+cd "$RUN"  # outside the checkout: nothing may come from it
+unset TILEGEN_ROOT TILEGEN_WEIGHTS PYTHONPATH || true
+export DRJIT_CACHE_DIR="${DRJIT_CACHE_DIR:-$ROOT/.drjit_cache}"
+STEP="package location"
+"$VPY" -c "import tilegen_mi, sys; from tilegen_mi.util import scenes_dir; p = tilegen_mi.__file__; \
+s = str(scenes_dir()); sys.exit(0 if '/site-packages/' in p and '/site-packages/' in s else f'imported {p}, scenes {s}')"
+step "tilegen doctor" "$TILEGEN" doctor
+step "tilegen generate stone" "$TILEGEN" generate stone --seeds 0 --size 64 --no-tiled --out gen
+step "tilegen render" "$TILEGEN" render gen/stone_seed0000 --res 64 --spp 4 --tile 2 --out render.png
+grep -q "tilegen_mi/scenes/preview.xml" "$LOG" || { STEP="render names its scene"; false; }
+STEP="photo for the capture"
+"$VPY" -c "from tilegen_mi.capture.target import photo_like_target; from tilegen_mi.maps.images import save_image; \
+save_image('photo.png', photo_like_target('stone', 1, res=64).photo)"
+# --init random: the class default for stone (embed) adds a 300-step fit that this check does not need
+step "tilegen capture (mitsuba, 5 steps)" "$TILEGEN" capture photo.png --class stone --steps 5 --size 64 --spp 1 \
+  --init random --threads 2 --export mitsuba --out cap
+for f in cap/material/material.json cap/latent.safetensors cap/tiled.png cap/export/material.xml; do
+  [ -f "$f" ] || { STEP="capture output $f"; false; }
+done
+step "tilegen edit (2x size)" "$TILEGEN" edit cap --size 128 --no-tiled --out edit2x
+echo "[wheel] all steps passed in $(( $(date +%s) - T0 )) s" >&2
