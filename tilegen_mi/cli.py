@@ -21,10 +21,17 @@ COMMANDS = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line naming the option and where the help is (exit status 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = argparse.ArgumentParser(prog="tilegen", description=__doc__.splitlines()[0])
+    p = _Parser(prog="tilegen", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"tilegen_mi {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name, (mod, help_) in COMMANDS.items():
@@ -38,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Parse and dispatch. A :class:`~tilegen_mi.errors.TilegenError` (a user error: bad input, option or
+    output path) prints one line ``tilegen CMD: error: MESSAGE`` and exits with its ``exit_code`` (2); Ctrl-C
+    exits with 130. Any other exception is a bug and keeps its traceback."""
     p = build_parser()
     args = p.parse_args(argv)
     if not getattr(args, "command", None):
@@ -48,15 +58,31 @@ def main(argv=None) -> int:
         return 2
     from .errors import TilegenError
 
+    _one_line_warnings(args.command)
     try:
         mod = importlib.import_module(args._module)
         return int(mod.run(args) or 0)
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print(f"tilegen {args.command}: interrupted", file=sys.stderr)
         return 130
-    except (TilegenError, FileNotFoundError, ValueError) as e:
-        print(f"tilegen {args.command}: error: {e}", file=sys.stderr)
-        return getattr(e, "exit_code", 2)
+    except TilegenError as e:
+        print(f"tilegen {args.command}: error: {one_line(e)}", file=sys.stderr)
+        return int(getattr(e, "exit_code", 2))
+
+
+def _one_line_warnings(command: str) -> None:
+    """Print warnings as ``tilegen CMD: warning: MESSAGE`` (one line, no source line)."""
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"tilegen {command}: warning: {one_line(message)}", file=file or sys.stderr)
+
+    warnings.showwarning = show
+
+
+def one_line(e) -> str:
+    """The message of ``e`` on one line (newlines and runs of blanks folded)."""
+    return " ".join(str(e).split()) or type(e).__name__
 
 
 if __name__ == "__main__":

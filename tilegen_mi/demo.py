@@ -52,6 +52,8 @@ def run(args) -> int:
     from .features import get_extractor, style_distance
     from .maps.color import tonemap
 
+    from .util import check_output_dir, check_threads  # output and thread checks before any work
+    check_output_dir(args.out, "--out", marker="run.json", kind="capture output"), check_threads(args.threads)
     if args.threads:
         torch.set_num_threads(int(args.threads))
     opts = CaptureOptions(method=args.method, steps=args.steps, size=args.size, renderer=args.renderer,

@@ -326,6 +326,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from .util import check_positive  # option check before any work
+    check_positive(("--timeout", args.timeout))
     rep = collect(kernel=not args.no_kernel, timeout=args.timeout)
     if args.json:
         print(json.dumps(rep, indent=1, default=str))

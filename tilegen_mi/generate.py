@@ -87,6 +87,8 @@ def run(args) -> int:
     from .sheets import flash_display
     from .util import parse_seeds, progress, write_json
 
+    from .util import check_finite, check_output_dir  # before any work: options, the output folder
+    check_output_dir(args.out, "--out"), check_finite(("--truncation", args.truncation))
     for flag, value in (("--size", args.size), ("--tiled-res", args.tiled_res), ("--spp", args.spp)):
         if value is not None and value < 1:
             raise InputError(f"{flag} must be a positive integer, got {value}")

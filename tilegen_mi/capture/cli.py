@@ -87,11 +87,13 @@ def run(args) -> int:
     from .loop import capture
     from .report import guard_out, write_outputs
 
+    from ..util import check_output_dir, check_threads  # output and thread checks before any work
+    check_output_dir(args.out, "--out", marker="run.json", kind="capture output"), check_threads(args.threads)
     if args.threads:
         torch.set_num_threads(int(args.threads))
     options = options_from_args(args)
     if args.scene is not None and not os.path.isfile(args.scene):
-        raise InputFileNotFound(f"--scene {args.scene}: no such scene file")
+        raise InputFileNotFound(f"--scene {args.scene}: no such scene file; check the path (scene files: docs/scenes.md)")
     out = os.path.abspath(args.out)
     guard_out(out)  # fail before the optimisation, not after it
     note = lambda m: print(m, file=sys.stderr)  # noqa: E731

@@ -41,7 +41,7 @@ def pattern_multiple(pattern_hw: tuple[int, int], side: int, scale: Optional[int
                          f"{side}x{side} (same extent as the photo) or to a multiple for a larger material")
     if abs(k - round(k)) > 1e-6:
         raise InputError(f"{name}: pattern side {pw} is not an integer multiple of the photo side {side}; use "
-                         f"{side} (same extent) or {side * max(1, round(k))} ({max(1, round(k))}x larger material)")
+                         f"{side} (same extent) or {side * max(2, round(k))} ({max(2, round(k))}x larger material)")
     k = int(round(k))
     if scale not in (None, k):
         raise InputError(f"scale {scale} (--scale) disagrees with the pattern, which is {k}x the photo "
@@ -118,6 +118,9 @@ def load_inputs(photo_path, cls: str, pattern_path=None, size: int = 256, method
         img = center_crop(img)
         info["cropped"] = True
     side = img.shape[-1]
+    if side < size:
+        notice(f"notice: {photo_path} is only {side}x{side}: upscaled to the capture size {size}x{size}, fine detail "
+               f"is made up; use a photo of at least {size}x{size} pixels (or a smaller --size)")
     photo = resize(img, size, "area").clamp(0, 1)
     conditional = cls in CONDITIONAL_CLASSES and method == "gan"
     pattern = None
@@ -131,9 +134,9 @@ def load_inputs(photo_path, cls: str, pattern_path=None, size: int = 256, method
         info["pattern"] = str(pattern_path)
         info["pattern_size"] = [int(pat.shape[-1]), int(pat.shape[-2])]
         k = pattern_multiple(pat.shape[-2:], side, scale, str(pattern_path))
-        from ..data.patterns import validate_pattern
+        from ..data.patterns import prepare_pattern
 
-        validate_pattern(cls, pat, str(pattern_path))
+        pat = prepare_pattern(cls, pat, str(pattern_path), notice)
         pattern = resize(pat, size * k, "area").clamp(0, 1)
         info["material_scale"] = k
     return photo, pattern, info

@@ -31,6 +31,9 @@ from ..maps.color import tonemap
 from ..util import atomic_path
 
 RUN_FILE = "run.json"
+#: The names a capture writes; re-capturing into a capture folder keeps the user's other files in it.
+CAPTURE_FILES = frozenset({"material", "target.png", "pattern.png", "render.png", "tiled.png", "loss.png",
+                           RUN_FILE, "report.html"})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -297,7 +300,7 @@ def write_outputs(result, out_dir: str | os.PathLike, inputs: Optional[dict] = N
     t0 = time.perf_counter()
     record = run_record(result, inputs, command, extra)
     files: dict[str, str] = {}
-    with atomic_path(out_dir) as tmp:
+    with atomic_path(out_dir, owned=CAPTURE_FILES | set(extra_materials or {}) | set(extra_images or {})) as tmp:
         tmp.mkdir()
         mat = result.material
         save_material(mat, tmp / "material", extra_meta={"capture": {

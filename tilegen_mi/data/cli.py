@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 
 from ..classes import get_class, height_scale_for
-from ..errors import InputError
+from ..errors import InputError, OutputError
+from ..util import check_output_dir, check_threads
 
 __all__ = ["add_arguments", "run", "contact_sheet", "write_dataset"]
 
@@ -76,8 +77,11 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
         raise InputError(f"--res must be >= 16, got {res}")
     if pattern_mode == "color" and cls != "tile":
         raise InputError("--pattern color is only defined for the tile class")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(out, "--out", marker="manifest.json", kind="dataset")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"--out {out}: cannot create the folder ({e.strerror or e}); choose another --out") from e
     man_path = out / "manifest.json"
     settings = {"class": cls, "res": res, "seed": seed, "pattern_mode": pattern_mode, "augment": augment,
                 "generator": "tilegen_mi.data.materials", "version": __version__,
@@ -88,11 +92,7 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
     done: list[str] = []
     seeds: list[int] = []
     if resume and man_path.exists():
-        old = json.loads(man_path.read_text())
-        same = all(old.get(k) == settings[k] for k in ("class", "res", "seed", "pattern_mode", "augment"))
-        if not same:
-            raise InputError(f"{man_path}: settings differ from this run; use another --out or drop --resume")
-        done, seeds = list(old["files"]), list(old["seeds"])
+        done, seeds = _resume_state(man_path, settings, SAMPLE_SUFFIX)
     start = time.time()
     sheet_maps, sheet_pats = [], []
     bar = progress(range(count), total=count, desc=f"dataset {cls} {res}px")
@@ -134,10 +134,35 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
     return man
 
 
+def _resume_state(man_path: Path, settings: dict, suffix: str) -> tuple[list, list]:
+    """(files, seeds) of an interrupted run's manifest, checked against this run's settings; a listed sample
+    that is missing or empty (a kill mid-write) ends the list there, so it is written again."""
+    import json
+
+    try:
+        old = json.loads(man_path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise InputError(f"{man_path}: not readable JSON ({e}); drop --resume or use another --out") from None
+    files, seeds = (old.get("files"), old.get("seeds")) if isinstance(old, dict) else (None, None)
+    if not isinstance(files, list) or not isinstance(seeds, list) or len(files) != len(seeds) \
+            or not all(isinstance(f, str) and f.endswith(suffix) for f in files):
+        raise InputError(f"{man_path}: incomplete manifest (needs matching 'files' and 'seeds' lists); drop "
+                         f"--resume or use another --out")
+    same = all(old.get(k) == settings[k] for k in ("class", "res", "seed", "pattern_mode", "augment"))
+    if not same:
+        raise InputError(f"{man_path}: settings differ from this run; use another --out or drop --resume")
+    n = 0
+    while n < len(files) and (man_path.parent / files[n]).is_file() and (man_path.parent / files[n]).stat().st_size:
+        n += 1
+    return list(files[:n]), list(seeds[:n])
+
+
 def run(args) -> int:
     import torch
 
-    torch.set_num_threads(max(1, args.threads))
+    check_threads(args.threads)
+    check_output_dir(args.out, "--out", marker="manifest.json", kind="dataset")
+    torch.set_num_threads(args.threads)
     man = write_dataset(args.cls, args.count, args.res, args.seed, args.out, pattern_mode=args.pattern,
                         augment=args.augment, sheet_count=args.sheet_count, sheet=not args.no_sheet,
                         resume=args.resume, sheet_cell=args.sheet_cell)

@@ -13,7 +13,11 @@ import torch
 
 from ..errors import InputError
 
-__all__ = ["validate_pattern", "pattern_stats"]
+__all__ = ["validate_pattern", "pattern_stats", "normalize_pattern", "prepare_pattern", "LEATHER_BACKGROUND"]
+
+#: The background level of leather crease maps (the training patterns' median); a map drawn on pure white
+#: is rescaled to it (:func:`normalize_pattern`).
+LEATHER_BACKGROUND = 0.9
 
 
 def pattern_stats(pattern: torch.Tensor) -> dict:
@@ -22,6 +26,33 @@ def pattern_stats(pattern: torch.Tensor) -> dict:
     nb = ((p < 0.15) | (p > 0.85)).float().mean()
     return {"mean": float(p.mean()), "median": float(p.median()), "min": float(p.min()), "max": float(p.max()),
             "binary_fraction": float(nb)}
+
+
+def normalize_pattern(cls: str, pattern: torch.Tensor, name: str = "pattern") -> tuple[torch.Tensor, list[str]]:
+    """Bring a pattern drawn in a common but off-convention way to the class convention, with a notice.
+
+    Leather: a crease map on a pure-white background (median above 0.98, as users usually draw them) is
+    scaled so that its background median becomes :data:`LEATHER_BACKGROUND` (folds keep their relative depth).
+    Anything else is returned unchanged. Returns (pattern, notices).
+    """
+    if cls != "leather" or not torch.isfinite(pattern).all():
+        return pattern, []
+    med = float(pattern.detach().float().median())
+    if med <= 0.98:
+        return pattern, []
+    f = LEATHER_BACKGROUND / med
+    return (pattern * f).clamp(0, 1), [
+        f"notice: {name}: leather crease map with a white background (median {med:.2f}): scaled by {f:.2f} so the "
+        f"background is {LEATHER_BACKGROUND:g}, as in the training patterns"]
+
+
+def prepare_pattern(cls: str, pattern: torch.Tensor, name: str = "pattern", notice=print) -> torch.Tensor:
+    """:func:`normalize_pattern` (notices to ``notice``), then :func:`validate_pattern`; the pattern to use."""
+    pattern, notes = normalize_pattern(cls, pattern, name)
+    for n in notes:
+        notice(n)
+    validate_pattern(cls, pattern, name)
+    return pattern
 
 
 def validate_pattern(cls: str, pattern: torch.Tensor, name: str = "pattern") -> dict:
@@ -51,9 +82,11 @@ def validate_pattern(cls: str, pattern: torch.Tensor, name: str = "pattern") -> 
             raise InputError(f"{name}: the pattern has no grout (all ones); draw the grout lines as 0")
     elif cls == "leather":
         if not 0.6 <= st["median"] <= 0.98:
-            hint = " (it looks inverted: use 1 - pattern)" if st["median"] < 0.4 else ""
+            hint = ("it looks inverted: use 1 - pattern" if st["median"] < 0.4 else
+                    "a pure-white background is rescaled by prepare_pattern()" if st["median"] > 0.98 else
+                    "draw the background light (about 0.9) and the folds dark")
             raise InputError(f"{name}: a leather crease map has a light background (about 0.9) and dark folds; "
-                             f"median is {st['median']:.2f}{hint}")
+                             f"median is {st['median']:.2f}; {hint}")
     else:
         raise InputError(f"class {cls!r} takes no pattern (only tile and leather are conditional)")
     return st

@@ -33,14 +33,28 @@ from .files import bad_file, check_file
 from .png import PNG_MAGIC, decode_png16, encode_png, read_chunks, read_header
 from .resample import center_crop, resize
 
-__all__ = ["load_image", "load_photo", "load_pattern", "save_image", "decode_image", "quantize", "list_images",
+__all__ = ["MAX_PIXELS", "check_pixels", "load_image", "load_photo", "load_pattern", "save_image", "decode_image", "quantize", "list_images",
            "IMAGE_SUFFIXES", "MODES", "CROPS", "LUMA"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff", ".bmp", ".webp")
 MODES = ("rgb", "gray", "rgba")
 CROPS = ("center", "none", "error")
+#: Largest image decoded (width x height); ``TILEGEN_MAX_PIXELS`` overrides it.
+MAX_PIXELS = 64_000_000
 #: Rec. 601 luma weights (what Pillow's ``convert('L')`` uses), applied in float to keep 16-bit precision.
 LUMA = (0.299, 0.587, 0.114)
+
+
+def check_pixels(path, width: int, height: int) -> None:
+    """Refuse an image over :data:`MAX_PIXELS` (or ``TILEGEN_MAX_PIXELS``) before decoding it."""
+    try:
+        limit = int(float(os.environ.get("TILEGEN_MAX_PIXELS", MAX_PIXELS)))
+    except ValueError:
+        limit = MAX_PIXELS
+    if width * height > limit:
+        raise bad_file(path, f"is {width}x{height} = {width * height / 1e6:.1f} Mpx, over the {limit / 1e6:.0f} Mpx "
+                             f"limit", "downscale it first (captures use a few hundred pixels) or raise "
+                                       "TILEGEN_MAX_PIXELS")
 
 
 def decode_image(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
@@ -68,6 +82,7 @@ def decode_image(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
         data = path.read_bytes()
         chunks = read_chunks(path, data)
         hdr = read_header(path, chunks)
+        check_pixels(path, hdr["width"], hdr["height"])
         if hdr["bit_depth"] == 16 and hdr["color_type"] in (2, 4, 6):  # Pillow would drop to 8 bits
             arr = decode_png16(path, chunks, hdr)
             return arr.astype(np.float32) / 65535.0, {"format": "PNG", "bits": 16,
@@ -81,6 +96,7 @@ def _decode_pillow(path: Path, png_bits: int | None = None) -> tuple[np.ndarray,
 
     try:
         with Image.open(path) as im:
+            check_pixels(path, *im.size)
             im.load()
             fmt = im.format or path.suffix.lstrip(".").upper()
             if fmt in ("JPEG", "MPO", "TIFF", "WEBP"):

@@ -15,8 +15,11 @@ A material folder written by :func:`save_material` holds:
 ``material.json``class, height scale and relief depth, colour spaces, conventions, resolution, provenance
 ===============  =====================================================================================
 
-The folder is written into a temporary sibling and swapped in at the end, so an interrupted save leaves no
-half-written folder and an existing folder stays intact until the new one is complete.
+The folder is written into a temporary sibling and swapped in at the end (under a lock, see
+:func:`tilegen_mi.util.atomic_path`), so an interrupted save leaves no half-written folder, an existing folder
+stays intact until the new one is complete, and files of the user's own in it are kept. :func:`load_material`
+checks ``material.json`` field types, the height scale (finite, in [0, 1e4]) and every map (one size, finite,
+in [0, 1]), naming the file and field.
 """
 from __future__ import annotations
 
@@ -44,6 +47,8 @@ META_FILE = "material.json"
 EXR_FILE = "maps.exr"
 MAP_FILES = {"albedo": "albedo.png", "height": "height.png", "roughness": "roughness.png",
              "metallic": "metallic.png", "normal": "normal.png", "orm": "orm.png"}
+#: Every name :func:`save_material` writes; re-saving a folder keeps the other (the user's) files in it.
+OWNED_FILES = frozenset(MAP_FILES.values()) | {EXR_FILE, META_FILE}
 #: Side of the square plane the paper's flash renderer (and the flash scene) maps one tile onto.
 PLANE_SIZE = 4.0
 DEFAULT_HEIGHT_SCALE = 10.0
@@ -158,8 +163,9 @@ def save_material(material: Material, out_dir: str | os.PathLike, normal_convent
 
     Args:
         material: a :class:`Material` with batch size 1 (maps linear in [0, 1]).
-        out_dir: folder to create; an existing *material* folder is replaced as a whole once the new one
-            is complete. A non-empty folder that is not a material folder is never touched.
+        out_dir: folder to create; in an existing *material* folder the files listed in :data:`OWNED_FILES`
+            are replaced together once the new ones are complete (the folder's other files are kept). A
+            non-empty folder that is not a material folder is never touched.
         normal_convention: ``'gl'`` (OpenGL, y up; default) or ``'dx'`` (DirectX, green flipped).
         extra_meta: provenance merged over ``material.meta`` into ``material.json`` under ``meta``.
         exr: also write the lossless ``maps.exr`` (default True).
@@ -188,7 +194,7 @@ def save_material(material: Material, out_dir: str | os.PathLike, normal_convent
     rough = _np_map(mat.roughness).clip(0, 1)
     metal = _np_map(mat.metallic).clip(0, 1) if mat.metallic is not None else None
     normal = _np_map(mat.normal(normal_convention, scale=_scalar_scale(mat)))
-    with atomic_path(out_dir) as tmp:
+    with atomic_path(out_dir, owned=OWNED_FILES) as tmp:
         tmp.mkdir()
         (tmp / MAP_FILES["albedo"]).write_bytes(encode_png(quantize(linear_to_srgb(albedo), 8)))
         (tmp / MAP_FILES["height"]).write_bytes(encode_png(quantize(height, 16)))
@@ -256,6 +262,32 @@ def read_material_info(path: str | os.PathLike) -> dict:
     return info
 
 
+#: Largest ``height_scale`` accepted (pixels of relief depth for height 0..1; shipped classes use 1-20).
+MAX_HEIGHT_SCALE = 1e4
+
+
+def check_height_scale(value, what: str = "height_scale") -> float:
+    """A finite number in [0, :data:`MAX_HEIGHT_SCALE`] as float, else InputError naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        raise InputError(f"{what} must be a number (pixels of relief depth, e.g. {DEFAULT_HEIGHT_SCALE:g}), got "
+                         f"{value!r}; fix the value")
+    v = float(value)
+    if not np.isfinite(v) or not 0.0 <= v <= MAX_HEIGHT_SCALE:
+        raise InputError(f"{what} must be a finite number in [0, {MAX_HEIGHT_SCALE:g}] (pixels of relief depth, "
+                         f"e.g. {DEFAULT_HEIGHT_SCALE:g}), got {value!r}; fix the value")
+    return v
+
+
+def _check_range(t: torch.Tensor, name: str, source: Path, tol: float = 1e-3) -> None:
+    if not torch.isfinite(t).all():
+        raise InputError(f"{source}: map {name!r} contains NaN or Inf; re-save the material (or delete "
+                         f"{source.name} to read the PNGs).")
+    lo, hi = float(t.min()), float(t.max())
+    if lo < -tol or hi > 1 + tol:
+        raise InputError(f"{source}: map {name!r} has values in [{lo:.4g}, {hi:.4g}], expected [0, 1]; rescale "
+                         f"it to [0, 1] and re-save the material.")
+
+
 def _load_png_map(path: Path, mode: str) -> torch.Tensor:
     if not path.is_file():
         raise InputFileNotFound(f"{path}: missing from the material folder; re-save the material or restore "
@@ -293,13 +325,20 @@ def load_material(path: str | os.PathLike, prefer: str = "exr", device=None) -> 
     if not info:
         warnings.warn(f"{path}: no {META_FILE}; assuming height_scale={DEFAULT_HEIGHT_SCALE} and no class.",
                       stacklevel=2)
-    scale = float(info.get("height_scale", DEFAULT_HEIGHT_SCALE))
+    meta_file = path / META_FILE
+    scale = check_height_scale(info.get("height_scale", DEFAULT_HEIGHT_SCALE), f"{meta_file}: height_scale")
     cls = info.get("class")
     if cls is not None and cls not in CLASSES:
-        raise InputError(f"{path / META_FILE}: unknown class {cls!r}; expected one of {CLASSES} or null.")
+        raise InputError(f"{meta_file}: unknown class {cls!r}; expected one of {CLASSES} or null.")
+    for key, types, name in (("meta", (dict,), "an object"), ("has_metallic", (bool,), "true or false"),
+                             ("normal_convention", (str,), "'gl' or 'dx'")):
+        if info.get(key) is not None and not isinstance(info[key], types):
+            raise InputError(f"{meta_file}: field {key!r} must be {name}, got {info[key]!r}; fix the field or "
+                             f"delete it.")
     exr_path = path / EXR_FILE
     if prefer == "exr" and exr_path.is_file():
         ch, _ = read_exr(exr_path)
+        src = {k: exr_path for k in ("albedo", "height", "roughness", "metallic")}
         need = ["albedo.R", "albedo.G", "albedo.B", "height", "roughness"]
         missing = [c for c in need if c not in ch]
         if missing:
@@ -309,6 +348,7 @@ def load_material(path: str | os.PathLike, prefer: str = "exr", device=None) -> 
         albedo, height, rough = t("albedo.R", "albedo.G", "albedo.B"), t("height"), t("roughness")
         metal = t("metallic") if "metallic" in ch else None
     else:
+        src = {k: path / MAP_FILES[k] for k in ("albedo", "height", "roughness", "metallic")}
         albedo = srgb_to_linear(_load_png_map(path / MAP_FILES["albedo"], "rgb"))
         height = _load_png_map(path / MAP_FILES["height"], "gray")
         rough = _load_png_map(path / MAP_FILES["roughness"], "gray")
@@ -321,6 +361,9 @@ def load_material(path: str | os.PathLike, prefer: str = "exr", device=None) -> 
              {"albedo": albedo, "height": height, "roughness": rough, "metallic": metal}.items() if v is not None}
     if len(set(sizes.values())) != 1:
         raise InputError(f"{path}: maps have different sizes {sizes}; re-save them at one resolution.")
+    for k, v in {"albedo": albedo, "height": height, "roughness": rough, "metallic": metal}.items():
+        if v is not None:
+            _check_range(v, k, src[k])
     meta = dict(info.get("meta") or {})
     meta.setdefault("loaded_from", str(path))
     mat = Material(albedo=albedo.float(), height=height.float(), roughness=rough.float(),
@@ -337,4 +380,4 @@ def is_material_dir(path: str | os.PathLike) -> bool:
 
 
 __all__ = ["save_material", "save_materials", "load_material", "read_material_info", "material_info",
-           "is_material_dir", "MAP_FILES", "EXR_FILE", "META_FILE", "DEFAULT_HEIGHT_SCALE"]
+           "is_material_dir", "check_height_scale", "MAX_HEIGHT_SCALE", "OWNED_FILES", "MAP_FILES", "EXR_FILE", "META_FILE", "DEFAULT_HEIGHT_SCALE"]

@@ -52,40 +52,59 @@ def read_header(path, chunks) -> dict:
 
 
 def unfilter(path, raw: bytes, h: int, stride: int, bpp: int) -> np.ndarray:
-    """Undo PNG scanline filters: (h, stride) uint8 from (h * (stride + 1)) filtered bytes."""
+    """Undo PNG scanline filters: (h, stride) uint8 from (h * (stride + 1)) filtered bytes.
+
+    None/Sub/Up rows are undone a row at a time with numpy. Average and Paeth are sequential along a row,
+    so images with such rows are undone on a wavefront instead: pixel (y, x) needs only (y, x-1), (y-1, x)
+    and (y-1, x-1), so every anti-diagonal x + y = t is one vectorised step (W + H - 1 steps in all).
+    """
     if len(raw) < h * (stride + 1):
         raise bad_file(path, f"PNG image data is short ({len(raw)} of {h * (stride + 1)} bytes)")
     rows = np.frombuffer(raw, np.uint8, h * (stride + 1)).reshape(h, stride + 1)
+    ft = rows[:, 0]
+    bad = np.flatnonzero(ft > 4)
+    if bad.size:
+        raise bad_file(path, f"PNG row {int(bad[0])} has an unknown filter type {int(ft[bad[0]])}")
+    if (ft >= 3).any():
+        return _unfilter_wavefront(rows[:, 1:], ft, bpp)
     out = np.zeros((h, stride), np.uint8)
     prev = np.zeros(stride, np.uint8)
     for y in range(h):
-        ft, line = int(rows[y, 0]), rows[y, 1:]
-        if ft == 0:
-            cur = line.copy()
-        elif ft == 1:  # Sub: running sum along each byte lane (uint8 wraps mod 256)
-            cur = np.cumsum(line.reshape(-1, bpp), axis=0, dtype=np.uint8).reshape(-1)
-        elif ft == 2:  # Up
-            cur = line + prev
-        elif ft in (3, 4):  # Average / Paeth are sequential along the row
-            cur = bytearray(line.tobytes())
-            up = prev.tobytes()
-            for i in range(stride):
-                a = cur[i - bpp] if i >= bpp else 0
-                b = up[i]
-                if ft == 3:
-                    cur[i] = (cur[i] + ((a + b) >> 1)) & 0xFF
-                else:
-                    c = up[i - bpp] if i >= bpp else 0
-                    p = a + b - c
-                    pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-                    pr = a if (pa <= pb and pa <= pc) else (b if pb <= pc else c)
-                    cur[i] = (cur[i] + pr) & 0xFF
-            cur = np.frombuffer(bytes(cur), np.uint8)
-        else:
-            raise bad_file(path, f"PNG row {y} has an unknown filter type {ft}")
-        out[y] = cur
+        f, line = int(ft[y]), rows[y, 1:]
+        if f == 0:
+            out[y] = line
+        elif f == 1:  # Sub: running sum along each byte lane (uint8 wraps mod 256)
+            out[y] = np.cumsum(line.reshape(-1, bpp), axis=0, dtype=np.uint8).reshape(-1)
+        else:  # Up
+            out[y] = line + prev
         prev = out[y]
     return out
+
+
+def _unfilter_wavefront(data: np.ndarray, ft: np.ndarray, bpp: int) -> np.ndarray:
+    """All five filter types on anti-diagonals of a zero-padded (H + 1, W + 1) pixel grid (see unfilter)."""
+    h, stride = data.shape
+    w = stride // bpp
+    grid = np.zeros(((h + 1) * (w + 1), bpp), np.int16)  # decoded pixels, row 0 and column 0 stay zero
+    filt = np.zeros_like(grid, dtype=np.uint8)
+    filt.reshape(h + 1, w + 1, bpp)[1:, 1:] = data.reshape(h, w, bpp)
+    kind = np.zeros((h + 1) * (w + 1), np.uint8)
+    kind.reshape(h + 1, w + 1)[1:, 1:] = ft[:, None]
+    for t in range(w + h - 1):
+        y0, y1 = max(0, t - w + 1), min(h - 1, t)
+        start = t + 1 + (w + 1) + y0 * w  # padded flat index of pixel (y0, t - y0); step w walks the diagonal
+        sl = slice(start, start + (y1 - y0) * w + 1, w)
+        sa = slice(sl.start - 1, sl.stop - 1, w)
+        sb = slice(sl.start - (w + 1), sl.stop - (w + 1), w)
+        sc = slice(sl.start - (w + 2), sl.stop - (w + 2), w)
+        a, b, c = grid[sa], grid[sb], grid[sc]
+        k = kind[sl][:, None]
+        p = a + b - c
+        pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
+        paeth = np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
+        pred = np.where(k == 4, paeth, np.where(k == 3, (a + b) >> 1, np.where(k == 2, b, np.where(k == 1, a, 0))))
+        grid[sl] = (filt[sl] + pred) & 0xFF
+    return grid.reshape(h + 1, w + 1, bpp)[1:, 1:].astype(np.uint8).reshape(h, stride)
 
 
 def decode_png16(path, chunks, hdr) -> np.ndarray:

@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from ..errors import InputError, InputFileNotFound
 from ..util import atomic_path, weights_dir, write_json
 
 META_KEY = "tilegen"
@@ -46,7 +47,7 @@ def load_tensors(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such checkpoint file")
+        raise InputFileNotFound(f"{path}: no such checkpoint file; check the path or train one with `tilegen train`")
     try:
         out = {}
         with safe_open(str(path), framework="pt") as f:
@@ -54,10 +55,13 @@ def load_tensors(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict
             for k in f.keys():
                 out[k] = f.get_tensor(k)
     except Exception as e:  # corrupt / not safetensors
-        raise ValueError(f"{path}: not a readable safetensors file ({e}); re-export or re-download it") from e
+        raise InputError(f"{path}: not a readable safetensors file ({e}); re-export or re-download it") from e
     meta: dict = {}
     if META_KEY in header:
-        meta = json.loads(header[META_KEY])
+        try:
+            meta = json.loads(header[META_KEY])
+        except ValueError as e:
+            raise InputError(f"{path}: metadata is not valid JSON ({e}); re-export or re-download it") from e
     elif path.with_suffix(".json").is_file():
         meta = json.loads(path.with_suffix(".json").read_text())
     return out, meta
@@ -156,11 +160,15 @@ def generator_from_tensors(tensors: dict, meta: dict, source: str = "checkpoint"
     from .generator import GeneratorConfig, TileGenerator
 
     if "config" not in meta:
-        raise ValueError(f"{source}: metadata has no 'config'; it is not a tilegen generator file")
-    G = TileGenerator(GeneratorConfig.from_dict(meta["config"]))
-    missing, unexpected = G.load_state_dict(tensors, strict=False)
+        raise InputError(f"{source}: metadata has no 'config'; it is not a tilegen generator file")
+    try:
+        G = TileGenerator(GeneratorConfig.from_dict(meta["config"]))
+        missing, unexpected = G.load_state_dict(tensors, strict=False)
+    except (TypeError, ValueError, KeyError, RuntimeError) as e:  # a config or weights from elsewhere
+        raise InputError(f"{source}: config and weights do not make a tilegen generator ({e}); re-export "
+                         f"or re-download it") from e
     if missing or unexpected:
-        raise ValueError(f"{source}: weights do not match the stored config (missing {missing[:4]}, "
+        raise InputError(f"{source}: weights do not match the stored config (missing {missing[:4]}, "
                          f"unexpected {unexpected[:4]})")
     return G.eval().requires_grad_(False)
 
@@ -173,15 +181,16 @@ def resolve_generator_path(name_or_path: str | os.PathLike) -> Path:
         for cand in ("G_ema.safetensors", "checkpoint.safetensors"):
             if (p / cand).is_file():
                 return p / cand
-        raise FileNotFoundError(f"{p}: folder has no G_ema.safetensors or checkpoint.safetensors")
+        raise InputFileNotFound(f"{p}: folder has no G_ema.safetensors or checkpoint.safetensors; pass a training run "
+                                f"folder, a generator file or a class name")
     if p.suffix == ".safetensors" or p.exists() or os.sep in str(name_or_path):
         if not p.is_file():
-            raise FileNotFoundError(f"{p}: no such generator file")
+            raise InputFileNotFound(f"{p}: no such generator file; check the path or pass a class name")
         return p
     cand = weights_dir() / f"{name_or_path}.safetensors"
     if not cand.is_file():
         have = sorted(q.stem for q in weights_dir().glob("*.safetensors")) if weights_dir().is_dir() else []
-        raise FileNotFoundError(
+        raise InputFileNotFound(
             f"no shipped generator for {name_or_path!r}: {cand} is missing (available: {have or 'none'}); "
             f"train one with `tilegen train {name_or_path} --procedural --out runs/{name_or_path}`, ship it with "
             f"`tilegen train {name_or_path} --out runs/{name_or_path} --export`, or pass a file path")
@@ -209,6 +218,8 @@ def load_generator(name_or_path: str | os.PathLike, device: str | torch.device =
     tensors, meta = load_tensors(path)
     if meta.get("format") == "tilegen_mi.train.v1":  # a training checkpoint: use the EMA generator
         tensors = unprefixed("G_ema", tensors)
+        if "G_config" not in meta:
+            raise InputError(f"{path}: training checkpoint without G_config; pass the run's G_ema.safetensors")
         meta = dict(meta, config=meta["G_config"])
     G = generator_from_tensors(tensors, meta, str(path)).to(device)
     meta = dict(meta, path=str(path))
@@ -240,10 +251,10 @@ def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | N
     G, meta = load_generator(run_dir)
     cls = G.cfg.material_class
     if expect_class is not None and cls != expect_class:
-        raise ValueError(f"{run_dir} holds a {cls!r} generator, not {expect_class!r}")
+        raise InputError(f"{run_dir} holds a {cls!r} generator, not {expect_class!r}")
     if out_path is None:
         if not cls:
-            raise ValueError(f"{run_dir}: generator has no material class; pass an output path")
+            raise InputError(f"{run_dir}: generator has no material class; pass an output path")
         out_path = weights_dir() / f"{cls}.safetensors"
     training = meta.get("training", {})
     extra = {"kimg": meta.get("kimg"), "iteration": meta.get("iteration"), "source_run": run_dir.name,

@@ -52,6 +52,7 @@ def run(args) -> int:
     import torch
 
     from ..maps import load_material, save_image
+    from ..maps.io import check_height_scale
     from .scenes import resolve_scene, scene_defaults
 
     torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
@@ -60,9 +61,11 @@ def run(args) -> int:
         raise InputError(f"--out {out}: use a .exr, .png or .jpg file name")
     if args.tile < 1:
         raise InputError(f"--tile must be >= 1, got {args.tile}")
+    from ..util import check_output_file, check_positive  # before any work: options, the output file
+    check_output_file(out, "--out"), check_positive(("--res", args.res), ("--spp", args.spp))
     material = load_material(args.material)
     if args.height_scale is not None:
-        material = material.replace(height_scale=float(args.height_scale))
+        material = material.replace(height_scale=check_height_scale(args.height_scale, "--height-scale"))
     h, w = material.size
     res = args.res or max(h, w) * args.tile
     t0 = time.perf_counter()

@@ -210,6 +210,8 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     import torch as _t
 
+    from ..util import check_positive  # option checks before any work
+    check_positive(("--res", args.res), ("--spp", args.spp), ("--grad-res", args.grad_res), ("--grad-spp", args.grad_spp))
     _t.set_num_threads(max(1, min(2, _t.get_num_threads())))
     rep = run_all(args.res, args.spp, args.grad_res, args.grad_spp, args.seed, models=not args.no_models)
     if args.json:

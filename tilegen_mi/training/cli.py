@@ -70,6 +70,8 @@ def run(args) -> int:
         return 0
     from .loop import train
     from .options import resolve_options
+    from ..util import check_output_dir  # before any work: the run folder can be written
+    check_output_dir(args.out, "--out", marker=("options.json", "checkpoint.safetensors"), kind="training run")
 
     opts = resolve_options(args)
     out = Path(args.out)

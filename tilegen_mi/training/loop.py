@@ -26,7 +26,7 @@ from .distributed import setup
 from .options import TrainingOptions
 from .trainer import Trainer
 
-__all__ = ["train", "load_or_build_bank"]
+__all__ = ["train", "load_or_build_bank", "snap_seconds"]
 
 
 def load_or_build_bank(opts: TrainingOptions, out: Path, rank: int = 0) -> MapBank:
@@ -44,6 +44,13 @@ def _stats_line(trainer: Trainer, acc: dict, n_since: int, seconds: float) -> di
     means = {k: round(sum(v) / len(v), 5) for k, v in acc.items()}
     return dict(it=trainer.it, kimg=round(trainer.nimg / 1000, 4), img_s=round(n_since / max(seconds, 1e-9), 3),
                 time=round(time.time(), 1), **means)
+
+
+def snap_seconds(opts: TrainingOptions) -> float:
+    """Seconds between checkpoints: ``snap_min``, but at most a quarter of a ``minutes`` run, so a run killed
+    before its end loses at most a quarter of its time."""
+    s = opts.snap_min * 60
+    return min(s, opts.minutes * 15) if opts.minutes else s
 
 
 def train(opts: TrainingOptions, out: Path, resume: bool = False, max_iters: int | None = None,
@@ -111,7 +118,7 @@ def train(opts: TrainingOptions, out: Path, resume: bool = False, max_iters: int
                     f.write(json.dumps(line) + "\n")
                 t_log, n_log = time.time(), trainer.nimg
                 acc = {}
-            if rank == 0 and time.time() - t_snap > opts.snap_min * 60:
+            if rank == 0 and time.time() - t_snap > snap_seconds(opts):
                 trainer.save(out)
                 saved["it"] = trainer.it
                 trainer.sample_sheet(out / "samples" / f"sheet_{trainer.nimg // 1000:06d}k.png")

@@ -5,8 +5,9 @@ A run's resolved options are written to ``RUN_DIR/options.json`` (the dataclass 
 (:data:`RESUME_OVERRIDABLE`) and the loss weights (:data:`RESUME_RECIPE`) may change; a changed loss weight
 is recorded in ``recipe_changes`` with the iteration it takes effect at.
 
-A ``--snap-min`` longer than a ``--minutes`` run is not refused: the checkpoint the run writes when its time
-is up is then its only one (the snapshot interval is in effect the run length), and :meth:`validate` says so.
+A ``--snap-min`` longer than a quarter of a ``--minutes`` run is not refused: checkpoints are then written every
+quarter of the run (:func:`tilegen_mi.training.loop.snap_seconds`), so a killed run loses at most that much;
+:meth:`validate` says so when ``--snap-min`` exceeds the whole run.
 """
 from __future__ import annotations
 
@@ -117,8 +118,8 @@ class TrainingOptions:
             get_class(self.material_class)
         notices = []
         if self.minutes is not None and self.snap_min > self.minutes:
-            notices.append(f"--snap-min {self.snap_min:g} is longer than the --minutes {self.minutes:g} run: its "
-                           f"only checkpoint is the one written when the time is up")
+            notices.append(f"--snap-min {self.snap_min:g} is longer than the --minutes {self.minutes:g} run: "
+                           f"checkpoints every {self.minutes / 4:g} min (a quarter of the run) instead")
         return notices
 
     # -- options.json ---------------------------------------------------------------------------

@@ -27,7 +27,8 @@ import torch
 import torch.nn.functional as F
 
 from ..classes import get_class
-from ..errors import TrainingDiverged
+from ..errors import InputError, TilegenError, TrainingDiverged
+from ..util import keep_copy
 from ..nets import DiscriminatorConfig, GeneratorConfig, TileDiscriminator, TileGenerator
 from ..nets.checkpoint import (load_tensors, optimizer_from_tensors, optimizer_to_tensors, prefixed,
                                rng_from_tensors, rng_to_tensors, save_generator, save_tensors, unprefixed)
@@ -252,8 +253,8 @@ class Trainer:
         if ck.is_file():
             for suffix in (".safetensors", ".json"):
                 src = ck.with_suffix(suffix)
-                if src.is_file():
-                    os.replace(src, out / f"checkpoint_prev{suffix}")
+                if src.is_file():  # a copy, not a move: checkpoint.safetensors is never missing
+                    keep_copy(src, out / f"checkpoint_prev{suffix}")
         save_tensors(ck, t, meta)
         save_generator(out / "G_ema.safetensors", self.G_ema,
                        {"kimg": self.nimg / 1000, "iteration": self.it, "training": self.opts.to_json(),
@@ -265,7 +266,11 @@ class Trainer:
         A checkpoint holding non-finite tensors (written by an older version after a diverging step) is
         skipped with a notice in favour of ``checkpoint_prev.safetensors``.
         """
-        t, meta = load_tensors(out / "checkpoint.safetensors")
+        ck = out / "checkpoint.safetensors"
+        if not ck.is_file() and (out / "checkpoint_prev.safetensors").is_file():
+            print(f"tilegen train: note: {ck} is missing; resuming from checkpoint_prev.safetensors", file=sys.stderr)
+            ck = out / "checkpoint_prev.safetensors"
+        t, meta = load_tensors(ck)
         bad = non_finite(t)
         if bad:
             prev = out / "checkpoint_prev.safetensors"
@@ -276,7 +281,13 @@ class Trainer:
             print(f"tilegen train: note: {out / 'checkpoint.safetensors'} holds non-finite values; resuming from "
                   f"{prev.name} instead", file=sys.stderr)
             t, meta = load_tensors(prev)
-        self.load_state(t, meta)
+        try:
+            self.load_state(t, meta)
+        except (KeyError, RuntimeError, ValueError, TypeError) as e:  # incomplete or foreign checkpoint
+            if isinstance(e, TilegenError):
+                raise
+            raise InputError(f"{out / 'checkpoint.safetensors'}: incomplete or from another model ({type(e).__name__}: "
+                             f"{e}); start a new run (another --out) or restore the checkpoint") from e
 
     def load_state(self, t: dict, meta: dict):
         """Restore models, optimisers, RNG and progress from checkpoint tensors and metadata."""
