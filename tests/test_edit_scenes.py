@@ -251,7 +251,8 @@ def test_doctor_fails_without_scenes_or_weights(tmp_path, monkeypatch):
 
 
 def test_generate_name_is_not_a_folder_and_procedural_pattern_at_size(tmp_path, monkeypatch):
-    from tilegen_mi.generate import load_model, procedural_pattern
+    from tilegen_mi.generate import procedural_pattern
+    from tilegen_mi.nets import load_model
 
     (tmp_path / "metal").mkdir()
     monkeypatch.chdir(tmp_path)

@@ -224,7 +224,7 @@ def test_kill9_during_dataset_writing_keeps_a_valid_manifest(tmp_path):
 def test_kill9_during_training_loses_at_most_one_interval(tmp_path):
     """--minutes 0.5 with the default --snap-min 5: checkpoints every 7.5 s (a quarter of the run)."""
     from tilegen_mi.nets.checkpoint import load_tensors
-    from tilegen_mi.training.trainer import non_finite
+    from tilegen_mi.training.state import non_finite
 
     out = tmp_path / "run"
     p = _tilegen("train", "stone", "--procedural", "--minutes", "0.5", *TINY_TRAIN, "--out", out)

@@ -256,7 +256,7 @@ def test_diverging_run_keeps_its_last_good_checkpoint(tmp_path):
     """A non-finite step is never saved: the run folder keeps a finite, resumable checkpoint (and the previous
     one), and the error names the step and the fix."""
     from tilegen_mi.errors import TrainingDiverged
-    from tilegen_mi.training.trainer import non_finite
+    from tilegen_mi.training.state import non_finite
 
     opts = _opts("stone")
     _, out = _run(tmp_path, "div", opts, 4)
@@ -290,7 +290,7 @@ def test_resume_skips_a_poisoned_checkpoint(tmp_path, capsys):
 def test_compact_state_round_trip_continues_the_run(tmp_path):
     """--export-state writes a compact state (float16 weights, bfloat16 Adam moments, under half the full
     checkpoint); --resume on an empty folder continues from it at the same iteration."""
-    from tilegen_mi.training.trainer import export_state, load_state_file
+    from tilegen_mi.training.state import export_state, load_state_file
 
     opts = _opts("stone")
     _, out = _run(tmp_path, "full", opts, 4)
@@ -314,7 +314,7 @@ def test_compact_state_round_trip_continues_the_run(tmp_path):
 
 
 def test_resume_without_a_run_uses_the_named_state(tmp_path):
-    from tilegen_mi.training.trainer import export_state
+    from tilegen_mi.training.state import export_state
 
     _, out = _run(tmp_path, "src", _opts("stone"), 2)
     path = export_state(out, tmp_path / "s.safetensors")

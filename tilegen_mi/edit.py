@@ -72,7 +72,7 @@ def latent_generator(meta: dict, generator: Optional[str] = None):
     Raises:
         InputFileNotFound: no candidate file exists. InputError: the files found have another sha256.
     """
-    from .generate import load_model
+    from .nets import load_model
     from .nets.checkpoint import file_sha256, resolve_generator_path
 
     src = meta.get("generator") or {}

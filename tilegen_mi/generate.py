@@ -50,40 +50,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                                        "all, or a comma list) into OUT/export/<material>/")
 
 
-def load_model(name: str, generator: str | None = None):
-    """The generator for ``tilegen generate/capture/edit``: ``generator`` (a path) when given; ``name`` as a
-    path only when it contains a path separator or ends in ``.safetensors``; otherwise the shipped model of
-    class ``name`` (so a folder named like a class in the working directory is never picked up).
-
-    Returns:
-        (G, meta) as :func:`tilegen_mi.nets.load_generator`; ``G.source["name"]`` is ``name`` for shipped models.
-    """
-    import os
-
-    from .errors import InputFileNotFound
-    from .nets import load_generator
-    from .util import weights_dir
-
-    try:
-        if generator:
-            return load_generator(generator)
-        if "/" in name or os.sep in name or name.endswith(".safetensors"):
-            return load_generator(name)
-        path = weights_dir() / f"{name}.safetensors"
-        if not path.is_file():
-            have = sorted(q.stem for q in weights_dir().glob("*.safetensors")) if weights_dir().is_dir() else []
-            raise InputFileNotFound(f"no shipped model {name!r}: {path} is missing (shipped: {have or 'none'}); "
-                                    f"pass a class name, a path such as ./{name}/ or --generator PATH, or "
-                                    f"reinstall tilegen_mi (`tilegen doctor` checks the weights)")
-        G, meta = load_generator(path)
-    except InputFileNotFound:
-        raise
-    except FileNotFoundError as e:
-        raise InputFileNotFound(str(e)) from None
-    G.source["name"] = name
-    return G, meta
-
-
 def write_material_folder(mat, folder, pattern=None, tiled: bool = True, tiled_res: int = 512, spp: int = 16,
                           seed: int = 0, extra_meta: dict | None = None, light_scale: float = 1.0) -> str | None:
     """Write a material folder with its previews, as ``tilegen generate`` does for every seed: the maps
@@ -175,6 +141,8 @@ def run(args) -> int:
 
         check_scene("preview")
     torch.set_num_threads(1)
+    from .nets import load_model
+
     G, meta = load_model(args.material_class, getattr(args, "generator", None))
     cfg = G.cfg
     cls = cfg.material_class or Path(args.material_class).stem

@@ -119,7 +119,7 @@ def run(args) -> int:
                                        method=options.method, scale=options.scale, notice=note)
     G = None
     if options.method == "gan":
-        from ..generate import load_model
+        from ..nets import load_model
 
         G, _ = load_model(args.cls, args.generator)
     res = capture(photo, args.cls, pattern=pattern, generator=G, options=options)

@@ -6,9 +6,9 @@ Public API:
     load_generator(class_name_or_path) -> (G, meta): shipped weights by class name, no download.
     save_generator(path, G, extra=None): write a generator file (safetensors + JSON).
 """
-from .checkpoint import load_generator, save_generator
+from .checkpoint import load_generator, load_model, save_generator
 from .discriminator import DiscriminatorConfig, TileDiscriminator
 from .generator import GeneratorConfig, TileGenerator
 
-__all__ = ["TileGenerator", "GeneratorConfig", "TileDiscriminator", "DiscriminatorConfig", "load_generator",
+__all__ = ["TileGenerator", "GeneratorConfig", "TileDiscriminator", "DiscriminatorConfig", "load_generator", "load_model",
            "save_generator"]

@@ -264,3 +264,30 @@ def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | N
     save_generator(out_path, G, extra)
     return Path(out_path)
 
+
+def load_model(name: str, generator: str | None = None):
+    """The generator for ``tilegen generate/capture/edit``: ``generator`` (a path) when given; ``name`` as a
+    path only when it contains a path separator or ends in ``.safetensors``; otherwise the shipped model of
+    class ``name`` (so a folder named like a class in the working directory is never picked up).
+
+    Returns:
+        (G, meta) as :func:`tilegen_mi.nets.load_generator`; ``G.source["name"]`` is ``name`` for shipped models.
+    """
+    try:
+        if generator:
+            return load_generator(generator)
+        if "/" in name or os.sep in name or name.endswith(".safetensors"):
+            return load_generator(name)
+        path = weights_dir() / f"{name}.safetensors"
+        if not path.is_file():
+            have = sorted(q.stem for q in weights_dir().glob("*.safetensors")) if weights_dir().is_dir() else []
+            raise InputFileNotFound(f"no shipped model {name!r}: {path} is missing (shipped: {have or 'none'}); "
+                                    f"pass a class name, a path such as ./{name}/ or --generator PATH, or "
+                                    f"reinstall tilegen_mi (`tilegen doctor` checks the weights)")
+        G, meta = load_generator(path)
+    except InputFileNotFound:
+        raise
+    except FileNotFoundError as e:
+        raise InputFileNotFound(str(e)) from None
+    G.source["name"] = name
+    return G, meta

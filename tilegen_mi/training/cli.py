@@ -75,7 +75,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     if getattr(args, "export_state", None) is not None:
-        from .trainer import export_state
+        from .state import export_state
 
         path = export_state(Path(args.out), Path(args.export_state) if args.export_state else None)
         print(json.dumps({"exported_state": str(path), "from": str(args.out),

@@ -186,7 +186,7 @@ def _options_from_state(args, out: Path) -> TrainingOptions:
     else the class's committed state ``tilegen_mi/weights/resume/CLASS.safetensors``)."""
     import sys
 
-    from .trainer import committed_state_path, load_state_file
+    from .state import committed_state_path, load_state_file
 
     path = Path(getattr(args, "from_state", None) or committed_state_path(args.material_class))
     if not path.is_file():

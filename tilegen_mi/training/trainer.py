@@ -34,54 +34,13 @@ from ..nets.checkpoint import (load_tensors, optimizer_from_tensors, optimizer_t
                                rng_from_tensors, rng_to_tensors, save_generator, save_tensors, unprefixed)
 from ..sheets import SAMPLE_COLUMNS, save_material_sheet
 from .bank import MapBank
+from .state import load_state_file, non_finite
 from .distributed import allreduce_grads, broadcast_params, resolve_device
 from .options import TrainingOptions
 
-__all__ = ["Trainer", "build_models", "non_finite", "export_state", "load_state_file", "committed_state_path",
-           "CHECKPOINT_FORMAT", "STATE_FORMAT"]
+__all__ = ["Trainer", "build_models", "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = "tilegen_mi.train.v1"
-#: The compact training state committed with the source (see :func:`export_state`).
-STATE_FORMAT = "tilegen_mi.train.compact.v1"
-
-
-def committed_state_path(material_class: str) -> Path:
-    """Where the compact training state of a class lives in the source tree
-    (``tilegen_mi/weights/resume/CLASS.safetensors``; not part of the installed package)."""
-    return Path(__file__).resolve().parents[1] / "weights" / "resume" / f"{material_class}.safetensors"
-
-
-def export_state(run_dir: Path, path: Path | None = None) -> Path:
-    """Write a run's latest checkpoint in compact form: weights and buffers of G, G_ema and D as float16,
-    both Adam states as bfloat16 (float16 would flush small second moments to zero), the RNG and the
-    metadata unchanged. About a quarter of the full checkpoint; resuming from it continues the run (not
-    bit-exactly: the weights are rounded once)."""
-    run_dir = Path(run_dir)
-    t, meta = load_tensors(run_dir / "checkpoint.safetensors")
-    bad = non_finite(t)
-    if bad:
-        raise TrainingDiverged(f"{run_dir / 'checkpoint.safetensors'} holds non-finite values; nothing exported")
-    out = {}
-    for k, v in t.items():
-        if v.is_floating_point() and v.numel() > 1:
-            out[k] = v.to(torch.bfloat16 if k.startswith("opt") else torch.float16)
-        else:
-            out[k] = v
-    path = Path(path) if path else committed_state_path(meta["material_class"])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_tensors(path, out, dict(meta, format=STATE_FORMAT, full_format=meta.get("format")))
-    return path
-
-
-def load_state_file(path: Path) -> tuple[dict, dict]:
-    """Tensors (float32 again) and metadata of a compact state written by :func:`export_state`."""
-    t, meta = load_tensors(path)
-    if meta.get("format") != STATE_FORMAT:
-        raise InputError(f"{path}: not a compact training state (format {meta.get('format')!r}); pass a file "
-                         f"written by `tilegen train CLASS --out RUN --export-state`")
-    return {k: (v.float() if v.is_floating_point() else v) for k, v in t.items()}, meta
-
-
 def build_models(opts: TrainingOptions, height_scale: float):
     """The generator and discriminator an options set describes."""
     gcfg = GeneratorConfig(
@@ -95,11 +54,6 @@ def build_models(opts: TrainingOptions, height_scale: float):
     dcfg = DiscriminatorConfig(res=opts.res, in_channels=opts.out_channels + int(opts.conditional),
                                channel_base=opts.channel_base, channel_max=opts.channel_max)
     return TileGenerator(gcfg), TileDiscriminator(dcfg)
-
-
-def non_finite(tensors: dict) -> list:
-    """Names of the floating-point tensors in ``tensors`` that hold a NaN or an infinity."""
-    return [k for k, v in tensors.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
 
 
 class Trainer:
