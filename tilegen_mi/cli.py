@@ -15,6 +15,7 @@ COMMANDS = {
     "train": ("tilegen_mi.training.cli", "train a tileable generator"),
     "generate": ("tilegen_mi.generate", "generate material folders from a trained model"),
     "capture": ("tilegen_mi.capture.cli", "capture a tileable material from one flash photo"),
+    "validate": ("tilegen_mi.validate", "render a capture in a photo's geometry and compare it with the photo"),
     "demo": ("tilegen_mi.demo", "run the main job on embedded defaults"),
     "export": ("tilegen_mi.export.cli", "export a material folder as glTF, MaterialX, USD or a Mitsuba scene"),
     "mitsuba": ("tilegen_mi.export.mitsuba_cli", "run the standalone Mitsuba renderer with a working LLVM"),

@@ -29,8 +29,9 @@ _FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "sce
 def add_arguments(p: argparse.ArgumentParser) -> None:
     d = CaptureOptions()
     init_help = ", ".join(f"{c} {i}" for c, i in CLASS_INIT.items())
-    p.add_argument("photo", help="flash photo (PNG/JPEG display-encoded, or linear EXR); non-square photos "
-                                 "are centre-cropped")
+    p.add_argument("photo", nargs="+", help="flash photo (PNG/JPEG display-encoded, or linear EXR); non-square "
+                                            "photos are centre-cropped. Several photos (or a MaterialGAN-layout "
+                                            "folder) give a multi-photo capture, see docs/multiview.md")
     p.add_argument("--class", dest="cls", required=True, choices=CLASSES, help="material class")
     p.add_argument("--pattern", default=None,
                    help="condition pattern (tile: 1 = brick face, 0 = grout; leather: crease map), square, "
@@ -50,8 +51,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(default 1; conditional classes take it from the pattern)")
     p.add_argument("--renderer", choices=RENDERERS, default=d.renderer,
                    help=f"renderer in the loop (default {d.renderer})")
-    p.add_argument("--scene", default=d.scene, help="Mitsuba scene XML replacing the flash scene "
-                                                     "(texture names as in docs/scenes.md)")
+    p.add_argument("--scene", dest="scene_list", action="append", default=None,
+                   help="Mitsuba scene XML replacing the flash scene (texture names as in docs/scenes.md); with "
+                        "several photos: once per photo, the photo's camera and point light")
+    p.add_argument("--params", default=None, help="MaterialGAN-layout parameters.json with the photos' geometry")
+    p.add_argument("--leave-out", type=int, default=None,
+                   help="multi-photo: capture without photo K and validate on it (written to OUT/validation)")
+    p.add_argument("--exposure", choices=("free", "fixed"), default="free",
+                   help="multi-photo: optimise a per-photo exposure gain (free) or not (default free)")
     p.add_argument("--spp", type=int, default=d.spp, help=f"Mitsuba samples per pixel in the loop (default {d.spp})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"random seed (default {d.seed})")
     p.add_argument("--generator", default=None,
@@ -75,6 +82,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(args) -> CaptureOptions:
     """The validated :class:`CaptureOptions` of parsed ``tilegen capture`` arguments."""
+    scenes = getattr(args, "scene_list", None) or []
+    args.scene = scenes[0] if len(scenes) == 1 and len(args.photo) == 1 else None
     kw = {name: getattr(args, name) for name in _FROM_ARGS}
     return dataclasses.replace(CaptureOptions(), **kw, shift=not args.no_shift,
                                optimize_scales=not args.fixed_scales).validate()
@@ -90,6 +99,11 @@ def run(args) -> int:
     if args.threads:
         torch.set_num_threads(int(args.threads))
     options = options_from_args(args)
+    from .multi import run_multi, wants_multi
+
+    if wants_multi(args):
+        return run_multi(args, options)
+    args.photo = args.photo[0]
     if args.scene is not None and not os.path.isfile(args.scene):
         raise InputFileNotFound(f"--scene {args.scene}: no such scene file")
     out = os.path.abspath(args.out)

@@ -204,7 +204,7 @@ def _check_generator(G, cls: str, conditional: bool) -> None:
 # ------------------------------------------------------------------------------------------------
 def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = None, generator=None,
             options: CaptureOptions | None = None, renderer=None,
-            callback: Callable[[int, dict], Any] | None = None, **overrides) -> CaptureResult:
+            callback: Callable[[int, dict], Any] | None = None, views=None, **overrides) -> CaptureResult:
     """Capture a tileable material from one display-encoded flash photo.
 
     Args:
@@ -220,6 +220,9 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
             used instead of ``options.renderer`` (a string here sets ``options.renderer``).
         callback: called as ``callback(step, record)`` after every step (e.g. for logging; an exception
             raised there, such as KeyboardInterrupt, aborts the capture).
+        views: several photos of one material (:class:`~tilegen_mi.capture.multi.PhotoViews`): its
+            ``renderer`` (one image per photo), ``loss(extractor, l1_weight)`` (summed over the photos) and
+            ``variables()`` (per-photo exposure) replace the one-photo renderer and loss.
 
     Returns:
         A :class:`CaptureResult`; ``generator`` is the generator's recorded ``source`` (if it has one).
@@ -244,10 +247,15 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         G = class_generator(cls) if generator is None else generator
         _check_generator(G, cls, cls in CONDITIONAL_CLASSES)
     source = getattr(G, "source", None)
+    if views is not None:
+        renderer = views.renderer
     if renderer is None:
         renderer = make_renderer(options, n)
     extractor = get_extractor(options.extractor, weights=options.vgg_weights)
-    loss_fn = CaptureLoss(target, extractor, l1_weight=options.l1_weight)
+    if views is not None:
+        loss_fn = views.loss(extractor, options.l1_weight)
+    else:
+        loss_fn = CaptureLoss(target, extractor, l1_weight=options.l1_weight)
     h0 = options.height_scale or initial_height_scale(cls, m, G)
     log_h = torch.tensor(math.log(h0), requires_grad=options.optimize_scales)
     log_l = torch.tensor(math.log(options.light_scale), requires_grad=options.optimize_scales)
@@ -261,6 +269,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         params = PixelParams(cls, m)
     t_init = time.perf_counter()
     variables = params.tensors() + ([log_h, log_l] if options.optimize_scales else [])
+    if views is not None:
+        variables += views.variables()
     opt = torch.optim.Adam(variables, lr=options.lr, betas=(0.9, 0.999))
     shift_gen = torch.Generator().manual_seed(int(options.seed) + 1)
 

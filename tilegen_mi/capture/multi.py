@@ -1,0 +1,247 @@
+"""Multi-photo capture: one material (one latent) fitted to several rectified photos taken from different
+camera / light positions (:mod:`.views`), rendered in each photo's geometry with Mitsuba in the loop
+(:class:`~tilegen_mi.render.rectified.RectifiedMitsubaRenderer`, or the built-in equivalent).
+
+The optimisation is the one-photo loop of :func:`~tilegen_mi.capture.loop.capture` (same latent
+parametrisation, translations, roll-backs, Adam); :class:`PhotoViews` is passed as its ``views`` hook:
+
+- ``renderer``: all V views of the material in one call, (V, 3, N, N), each multiplied by the global light
+  scale and a per-photo exposure gain;
+- ``loss``: the capture loss (style + 0.1 L1 of 16x16 downsamples) of every photo against its own render,
+  summed over the photos;
+- ``variables``: ``log(gain)`` of photos 2..V (photo 1 is the reference: gain 1, the global light scale
+  absorbs the overall level). With ``exposure="fixed"`` the gains stay at the views' ``gain``.
+
+One step renders and differentiates V views, so its time grows linearly with V (measured in
+``docs/multiview.md``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+import torch
+import torch.nn as nn
+
+from ..errors import InputError
+from ..maps.color import tonemap
+from ..maps.resample import resize
+from .losses import CaptureLoss
+from .views import View, flash_view
+
+__all__ = ["PhotoViews", "MultiPhotoLoss", "capture_multi", "views_sheet", "write_multi_outputs", "EXPOSURES"]
+
+EXPOSURES = ("free", "fixed")
+
+
+class MultiPhotoLoss(nn.Module):
+    """One :class:`~tilegen_mi.capture.losses.CaptureLoss` per photo; ``loss(imgs)`` with ``imgs`` (V, 3, H, W)
+    returns ``total``, ``style`` and ``l1`` as (V,) tensors (the loop sums them)."""
+
+    def __init__(self, targets: torch.Tensor, extractor: nn.Module, l1_weight: float):
+        super().__init__()
+        self.parts = nn.ModuleList([CaptureLoss(targets[v:v + 1], extractor, l1_weight=l1_weight)
+                                    for v in range(targets.shape[0])])
+
+    @property
+    def target_grams(self) -> torch.Tensor:
+        return torch.cat([p.target_grams for p in self.parts], 0)
+
+    def forward(self, imgs: torch.Tensor) -> dict:
+        if imgs.shape[0] != len(self.parts):
+            raise ValueError(f"expected {len(self.parts)} renders (one per photo), got {imgs.shape[0]}")
+        per = [p(imgs[v:v + 1]) for v, p in enumerate(self.parts)]
+        return {k: torch.cat([d[k] for d in per], 0) for k in per[0]}
+
+
+class PhotoViews:
+    """Several photos of one material with their geometries: the ``views`` hook of the capture loop.
+
+    Args:
+        photos: (V, 3, H, W) display-encoded rectified photos in [0, 1] (resized to ``size``).
+        views: V :class:`~tilegen_mi.capture.views.View` (plane units).
+        size: capture resolution N.
+        renderer: ``"mitsuba"`` (rectified Mitsuba, default), ``"builtin"``, or a renderer object called as
+            ``r(material, seed=None, light_scale=(V,)) -> (V, 3, N, N)``.
+        exposure: ``"free"`` (optimise a gain for photos 2..V) or ``"fixed"``.
+        **renderer_kw: for :class:`~tilegen_mi.render.rectified.RectifiedMitsubaRenderer` (e.g. ``bsdf=``).
+    """
+
+    def __init__(self, photos: torch.Tensor, views: Sequence[View], size: int, renderer="mitsuba",
+                 exposure: str = "free", **renderer_kw):
+        from ..render.rectified import rectified_renderer
+
+        if photos.ndim != 4 or photos.shape[1] != 3:
+            raise InputError(f"photos must be a (V, 3, H, W) stack, got {tuple(photos.shape)}")
+        if len(views) != photos.shape[0]:
+            raise InputError(f"{photos.shape[0]} photos but {len(views)} geometries: give one --scene per photo or "
+                             f"one light_pos per image in --params")
+        if exposure not in EXPOSURES:
+            raise InputError(f"--exposure must be one of {EXPOSURES}, got {exposure!r}")
+        if not torch.isfinite(photos).all():
+            raise InputError("a photo contains NaN or Inf")
+        self.views = list(views)
+        self.size = int(size)
+        self.targets = resize(photos.detach().float().clamp(0, 1), self.size, "bilinear").clamp(0, 1)
+        if isinstance(renderer, str):
+            renderer = rectified_renderer(self.views, renderer, **renderer_kw)
+        self.impl = renderer
+        nv = len(self.views)
+        self.log_gain = torch.zeros(max(nv - 1, 0), requires_grad=(exposure == "free" and nv > 1))
+        self.exposure = exposure
+
+    def gains(self) -> torch.Tensor:
+        """(V,) per-photo exposure multipliers (photo 1: 1)."""
+        return torch.cat([torch.ones(1), self.log_gain.exp()])
+
+    def renderer(self, material, seed=None, light_scale=1.0) -> torch.Tensor:
+        return self.impl(material, seed=seed, light_scale=torch.as_tensor(light_scale) * self.gains())
+
+    def loss(self, extractor: nn.Module, l1_weight: float) -> MultiPhotoLoss:
+        return MultiPhotoLoss(self.targets, extractor, l1_weight)
+
+    def variables(self) -> list:
+        return [self.log_gain] if self.log_gain.requires_grad else []
+
+
+def capture_multi(photos: torch.Tensor, views: Sequence[View], cls: str, pattern: Optional[torch.Tensor] = None,
+                  generator=None, options=None, renderer="mitsuba", exposure: str = "free",
+                  renderer_kw: Optional[dict] = None, **overrides):
+    """Capture one tileable material from several rectified photos (see the module docstring).
+
+    Args:
+        photos: (V, 3, H, W) display-encoded photos (square), V >= 1.
+        views: their geometries.
+        cls, pattern, generator, options, **overrides: as :func:`~tilegen_mi.capture.loop.capture`.
+        renderer: ``"mitsuba"``, ``"builtin"`` or a renderer object (see :class:`PhotoViews`).
+        exposure: ``"free"`` or ``"fixed"`` per-photo gains.
+
+    Returns:
+        The loop's :class:`~tilegen_mi.capture.options.CaptureResult` with ``render`` (V, 3, N, N) and
+        ``target`` (V, 3, N, N); ``material.meta`` holds ``views`` and ``exposure_gains``.
+    """
+    from .loop import capture
+    from .options import CaptureOptions
+
+    options = dataclasses.replace(options or CaptureOptions(), **overrides).validate()
+    pv = PhotoViews(photos, views, options.size, renderer=renderer, exposure=exposure, **(renderer_kw or {}))
+    res = capture(photos[:1], cls, pattern=pattern, generator=generator, options=options, views=pv)
+    gains = [float(g) for g in pv.gains().detach()]
+    meta = dict(res.material.meta, views=[v.to_dict() for v in pv.views], exposure_gains=gains)
+    res.final["per_photo_style"] = [float(h) for h in _per_photo(res, pv)]
+    return dataclasses.replace(res, material=res.material.replace(meta=meta), target=pv.targets)
+
+
+def _per_photo(res, pv: PhotoViews) -> torch.Tensor:
+    from ..features import get_extractor, style_distance_to
+
+    ex = get_extractor(res.options.extractor, weights=res.options.vgg_weights)
+    with torch.no_grad():
+        loss = MultiPhotoLoss(pv.targets, ex, res.options.l1_weight)
+        return style_distance_to(tonemap(res.render), loss.target_grams, ex)
+
+
+def views_sheet(photos: torch.Tensor, renders: torch.Tensor) -> torch.Tensor:
+    """A (1, 3, V*N, 3*N) display image: per photo one row ``photo | re-render | 4 x |difference|``.
+
+    Args:
+        photos: (V, 3, N, N) display photos. renders: (V, 3, N, N) LINEAR renders.
+    """
+    disp = tonemap(renders.detach()).clamp(0, 1)
+    ph = resize(photos.detach().float(), disp.shape[-1], "bilinear").clamp(0, 1)
+    rows = [torch.cat([ph[v], disp[v], ((disp[v] - ph[v]).abs() * 4).clamp(0, 1)], 2) for v in range(ph.shape[0])]
+    return torch.cat(rows, 1)[None]
+
+
+def write_multi_outputs(result, out_dir, inputs: Optional[dict] = None, tiled: bool = True,
+                        command: Optional[list] = None) -> Path:
+    """The capture folder of :func:`~tilegen_mi.capture.report.write_outputs` for a multi-photo result: the
+    first photo as ``target.png`` / ``render.png`` and ``views.png`` (every photo beside its re-render and
+    the difference) in the report; ``run.json`` records the views and exposure gains."""
+    from .report import write_outputs
+
+    first = dataclasses.replace(result, render=result.render[:1], target=result.target[:1])
+    extra = {"views": result.material.meta.get("views"), "exposure_gains": result.material.meta.get("exposure_gains"),
+             "per_photo_style": result.final.get("per_photo_style")}
+    return write_outputs(first, out_dir, inputs=inputs, tiled=tiled, command=command, extra=extra,
+                         extra_images={"views.png": views_sheet(result.target, result.render)})
+
+
+# ------------------------------------------------------------------------------------------------
+# command line (called from tilegen_mi.capture.cli)
+# ------------------------------------------------------------------------------------------------
+def wants_multi(args) -> bool:
+    """Whether ``tilegen capture`` arguments ask for the multi-photo capture."""
+    return (len(args.photo) > 1 or getattr(args, "params", None) is not None
+            or len(getattr(args, "scene_list", None) or []) > 1
+            or getattr(args, "leave_out", None) is not None or os.path.isdir(args.photo[0]))
+
+
+def photos_and_views(photo_args: Sequence[str], scenes: Optional[Sequence[str]], params: Optional[str]):
+    """(photo paths, views) from the command line: a MaterialGAN folder, photos with ``--params``, or photos
+    with one ``--scene`` each (no geometry at all: every photo is a co-located flash photo)."""
+    from .views import load_capture_folder, view_from_scene, views_from_params
+
+    if len(photo_args) == 1 and os.path.isdir(photo_args[0]):
+        if params is not None or scenes:
+            raise InputError(f"{photo_args[0]} is a capture folder with its own parameters.json; drop --params/--scene")
+        return load_capture_folder(photo_args[0])
+    paths = [Path(p) for p in photo_args]
+    if params is not None and scenes:
+        raise InputError("give either --scene (one per photo) or --params, not both")
+    if params is not None:
+        views = views_from_params(params, names=[p.name for p in paths])
+        if len(views) != len(paths):
+            raise InputError(f"--params {params}: {len(views)} light positions for {len(paths)} photos")
+        return paths, views
+    if scenes:
+        if len(scenes) != len(paths):
+            raise InputError(f"--scene given {len(scenes)} times for {len(paths)} photos; give one scene per photo")
+        return paths, [view_from_scene(s, name=p.name) for s, p in zip(scenes, paths)]
+    return paths, [flash_view(p.name) for p in paths]
+
+
+def run_multi(args, options) -> int:
+    """``tilegen capture PHOTO [PHOTO ...] (--scene XML per photo | --params parameters.json) [--leave-out K]``."""
+    from ..maps import load_photo
+    from .inputs import load_inputs
+    from .report import guard_out
+
+    note = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    out = os.path.abspath(args.out)
+    guard_out(out)
+    paths, views = photos_and_views(args.photo, args.scene_list, args.params)
+    held = None
+    if args.leave_out is not None:
+        k = int(args.leave_out)
+        if not 0 <= k < len(paths) or len(paths) < 2:
+            raise InputError(f"--leave-out {k}: needs at least 2 photos and 0 <= K < {len(paths)}")
+        held = (paths[k], views[k])
+        paths, views = paths[:k] + paths[k + 1:], views[:k] + views[k + 1:]
+    photo0, pattern, info = load_inputs(paths[0], args.cls, args.pattern, size=options.size, method=options.method,
+                                        scale=options.scale, notice=note)
+    photos = [photo0] + [load_photo(p, size=options.size) for p in paths[1:]]
+    info.update(photos=[str(p) for p in paths])
+    G = None
+    if options.method == "gan":
+        from ..nets import load_generator
+
+        G, _ = load_generator(args.generator or args.cls)
+    res = capture_multi(torch.cat(photos, 0), views, args.cls, pattern=pattern, generator=G, options=options,
+                        renderer=options.renderer, exposure=args.exposure)
+    for e in res.events:
+        note(f"notice: {e}")
+    write_multi_outputs(res, out, inputs=info, tiled=not args.no_tiled)
+    print(f"captured {args.cls} ({options.method}) from {len(paths)} photos -> {out}  final loss "
+          f"{res.final['total']:.4g}, {res.timings['total']:.1f} s (per step {res.timings['per_step']:.3f} s)")
+    if held is not None:
+        from ..validate import validate
+
+        rep = validate(out, held[0], held[1], out_dir=os.path.join(out, "validation"), renderer=options.renderer)
+        print(f"left-out photo {held[0]}: style distance {rep['style_distance']:.4g}, mean-colour error "
+              f"{rep['mean_colour_error']:.4g}, highlight offset {rep['highlight_offset']:.3g} "
+              f"-> {os.path.join(out, 'validation')}")
+    return 0
