@@ -87,6 +87,11 @@ def _vec3(v, what: str, where: str) -> tuple:
     return t
 
 
+def _scalar(x) -> float:
+    """A Python float from a Dr.Jit width-1 array or a scalar."""
+    return float(x[0]) if hasattr(x, "__len__") else float(x)
+
+
 def view_from_scene(path: str | os.PathLike, name: Optional[str] = None, **scene_params) -> View:
     """The geometry of a Mitsuba scene XML: the first sensor's centre and the first point light.
 
@@ -112,21 +117,20 @@ def view_from_scene(path: str | os.PathLike, name: Optional[str] = None, **scene
     if not sensors:
         raise SceneError(f"--scene {p}: the scene has no sensor; add the camera the photo was taken with")
     m = sensors[0].world_transform().matrix
-    cam = tuple(float(m[k, 3][0]) if hasattr(m[k, 3], "__len__") else float(m[k, 3]) for k in range(3))
+    cam = tuple(_scalar(m[k, 3]) for k in range(3))
     params = mi.traverse(scene)
     light, inten = None, FLASH_INTENSITY
     for k in params.keys():
         if k.endswith(".position"):
-            light = tuple(float(x) for x in params[k][0]) if hasattr(params[k][0], "__len__") else \
-                tuple(float(params[k][i][0]) for i in range(3))
+            light = tuple(_scalar(params[k][i]) for i in range(3))
             base = k[: -len(".position")]
             ik = next((q for q in (f"{base}.intensity.value", f"{base}.intensity") if q in params.keys()), None)
             if ik is not None:
                 v = params[ik]
                 try:
-                    inten = tuple(float(v[i][0]) for i in range(3))
+                    inten = tuple(_scalar(v[i]) for i in range(3))
                 except (TypeError, IndexError):
-                    inten = float(v[0]) if hasattr(v, "__len__") else float(v)
+                    inten = _scalar(v)
             break
     return View(cam, light, inten, name=name or p.stem, source={"scene": str(p)})
 
