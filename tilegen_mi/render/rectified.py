@@ -56,6 +56,16 @@ def view_geometry(view) -> tuple[list[float], list[float], list[float]]:
     return cam, light, inten
 
 
+def _set_views(renderer, views, plane_size: float) -> None:
+    """Store ``views`` (one or a sequence), their geometry and fixed gains on a rectified renderer."""
+    renderer.views = list(views) if isinstance(views, (list, tuple)) else [views]
+    if not renderer.views:
+        raise InputError(f"{type(renderer).__name__} needs at least one view")
+    renderer.geom = [view_geometry(v) for v in renderer.views]
+    renderer.view_gain = [float(getattr(v, "gain", 1.0)) for v in renderer.views]
+    renderer.plane_size = float(plane_size)
+
+
 def _gains(light_scale, n: int) -> torch.Tensor:
     """light_scale (scalar, (1,), or (n,)) -> (n,) tensor (keeps the graph)."""
     ls = torch.as_tensor(light_scale, dtype=torch.float32).reshape(-1)
@@ -81,12 +91,7 @@ class RectifiedRenderer(nn.Module):
 
     def __init__(self, views, plane_size: float = PLANE_SIZE, geometry: str = "smith_ggx", min_alpha: float = 1e-3):
         super().__init__()
-        self.views = list(views) if isinstance(views, (list, tuple)) else [views]
-        if not self.views:
-            raise InputError("RectifiedRenderer needs at least one view")
-        self.geom = [view_geometry(v) for v in self.views]
-        self.view_gain = [float(getattr(v, "gain", 1.0)) for v in self.views]
-        self.plane_size = float(plane_size)
+        _set_views(self, views, plane_size)
         self.geometry = geometry
         self.min_alpha = float(min_alpha)
 
@@ -120,12 +125,7 @@ class RectifiedMitsubaRenderer(MitsubaRenderer):
     """
 
     def __init__(self, views, res: int | None = None, scene=None, plane_size: float = PLANE_SIZE, **kw):
-        self.views = list(views) if isinstance(views, (list, tuple)) else [views]
-        if not self.views:
-            raise InputError("RectifiedMitsubaRenderer needs at least one view")
-        self.geom = [view_geometry(v) for v in self.views]
-        self.view_gain = [float(getattr(v, "gain", 1.0)) for v in self.views]
-        self.plane_size = float(plane_size)
+        _set_views(self, views, plane_size)
         kw.setdefault("spp", 1)
         super().__init__(scene, res=res, **kw)
 
