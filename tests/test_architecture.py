@@ -14,8 +14,8 @@ LAYERS = {
     "features": 3, "sheets": 3,
     "data": 4,
     "export": 5, "preflight": 5,
-    "capture": 6, "training": 6,
-    "generate": 7, "edit": 7, "demo": 7, "doctor": 7, "validate": 7, "cli": 7, "__main__": 7,
+    "capture": 6, "training": 6, "validate": 6,
+    "generate": 7, "edit": 7, "demo": 7, "doctor": 7, "cli": 7, "__main__": 7,
 }
 
 
