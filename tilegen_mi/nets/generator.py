@@ -43,6 +43,7 @@ import torch.nn as nn
 
 from .ops import (CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps,
                   upsample2x)
+from ..errors import InputError
 from ..periodic import shift_periodic
 
 
@@ -238,7 +239,7 @@ class TileGenerator(nn.Module):
         h, w = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
         m = self.cfg.total_stride if self.cfg.conditional else self.cfg.res
         if h % m or w % m or h <= 0 or w <= 0:
-            raise ValueError(f"output size {h}x{w} must be a positive multiple of {m} for this model "
+            raise InputError(f"size: output size {h}x{w} must be a positive multiple of {m} for this model "
                              f"(trained at {self.cfg.res}); pass e.g. --size {max(m, (h // m) * m)}")
         return h, w
 
@@ -345,18 +346,114 @@ class TileGenerator(nn.Module):
                 for i in range(phase.shape[0])]
         return rows[0] if len(rows) == 1 else torch.cat(rows, 0)
 
-    def start_grid(self, pattern: torch.Tensor | None, batch: int, size, noise0=None) -> torch.Tensor:
+    def start_grid(self, pattern: torch.Tensor | None, batch: int, size, noise0=None,
+                   offset: tuple[int, int] | None = None) -> torch.Tensor:
+        """Start features F0 (B, C0, h / 2**n_up, w / 2**n_up) for an output (crop) of ``size`` = (h, w).
+
+        Conditional models encode ``pattern``. Unconditional models tile the learned constant; with
+        ``offset`` = (oy, ox) output pixels (multiples of ``2**n_up``) the grid is the periodic crop of the
+        tiled constant that starts at that output position, and ``size`` may be any multiple of ``2**n_up``
+        (used by tiled synthesis; ``offset=None`` is the whole-image grid and needs a multiple of ``res``).
+        ``noise0`` is the spatial latent (crop) of the same start-grid size.
+        """
         cfg = self.cfg
         if cfg.conditional:
             if pattern is None:
-                raise ValueError("this generator is conditional: pass a pattern (B, 1, H, W) in [0, 1]")
+                raise InputError("pattern: this generator is conditional; pass a pattern (B, 1, H, W) in [0, 1]")
             return self.encoder(pattern)
-        h, w = self.check_size(size)
-        ky, kx = h // cfg.res, w // cfg.res
-        x = self.const.repeat(batch, 1, ky, kx)
+        if offset is None:
+            h, w = self.check_size(size)
+            x = self.const.repeat(batch, 1, h // cfg.res, w // cfg.res)
+        else:
+            s = self._stride()
+            h, w = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
+            if h % s or w % s or offset[0] % s or offset[1] % s:
+                raise InputError(f"offset/size: start-grid crops need multiples of {s} output pixels, got "
+                                 f"offset {tuple(offset)} size {h}x{w}")
+            sr = cfg.start_res
+            rows = (torch.arange(h // s, device=self.const.device) + offset[0] // s) % sr
+            cols = (torch.arange(w // s, device=self.const.device) + offset[1] // s) % sr
+            x = self.const.index_select(2, rows).index_select(3, cols).expand(batch, -1, -1, -1)
         if cfg.spatial_latent > 0:
             x = x + self.latent_proj(noise0)
         return x
+
+    def check_synthesis_inputs(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,
+                               noise: list[torch.Tensor] | None = None,
+                               size: int | Sequence[int] | None = None, generator: torch.Generator | None = None):
+        """Validate and broadcast the arguments of :meth:`synthesis` (see there).
+
+        Returns:
+            (ws (B, num_ws, w_dim), pattern (B, 1, H, W) or None, noise list with batch B, (H, W)); fresh noise
+            (drawn with ``generator``) when ``noise`` is None.
+        """
+        if ws.ndim == 2:
+            ws = ws.unsqueeze(1).repeat(1, self.num_ws, 1)
+        if ws.ndim != 3 or ws.shape[1] != self.num_ws or ws.shape[2] != self.w_dim:
+            raise InputError(f"ws must have shape (B, {self.num_ws}, {self.w_dim}), got {tuple(ws.shape)}")
+        b = ws.shape[0]
+        if self.cfg.conditional:
+            if pattern is None:
+                raise InputError("pattern: this generator is conditional; pass a pattern (B, 1, H, W) in [0, 1]")
+            if pattern.ndim != 4 or pattern.shape[1] != 1:
+                raise InputError(f"pattern must have shape (B, 1, H, W), got {tuple(pattern.shape)}")
+            if pattern.shape[0] != b:
+                if pattern.shape[0] == 1:
+                    pattern = pattern.expand(b, -1, -1, -1)
+                else:
+                    raise InputError(f"pattern batch {pattern.shape[0]} does not match ws batch {b}")
+            size = tuple(pattern.shape[-2:])
+        size = self.check_size(self.cfg.res if size is None else size)
+        if noise is None:
+            noise = self.make_noise(b, size, generator=generator)
+        expected = self.noise_shapes(size)
+        if len(noise) != len(expected):
+            raise InputError(f"noise: expected {len(expected)} entries for size {size}, got {len(noise)}")
+        for n, shp in zip(noise, expected):
+            if tuple(n.shape[1:]) != shp:
+                raise InputError(f"noise entry of shape {tuple(n.shape)} does not match (B, *{shp}) for size "
+                                 f"{size}; use make_noise(batch, size)")
+        noise = [n.expand(b, -1, -1, -1) if n.shape[0] == 1 and b > 1 else n for n in noise]
+        return ws, pattern, noise, size
+
+    @property
+    def noise_offset(self) -> int:
+        """Index of the first per-conv noise map in the noise list (1 after an unconditional spatial latent)."""
+        return int(not self.cfg.conditional and self.cfg.spatial_latent > 0)
+
+    def resolve_phase(self, phase, pattern: torch.Tensor, noise: list[torch.Tensor], batch: int) -> torch.Tensor:
+        """Phase-aligned models: the (B, 2) int64 phase, :meth:`pattern_phase` of ``pattern`` (ties broken by
+        the first conv noise map) when ``phase`` is None, else ``phase`` ((B, 2) or (1, 2)) broadcast."""
+        k = self.noise_offset
+        if phase is None:
+            phase = self.pattern_phase(pattern, noise[k] if len(noise) > k else None)
+        phase = torch.as_tensor(phase, dtype=torch.int64).reshape(-1, 2)
+        if phase.shape[0] == 1 and batch > 1:
+            phase = phase.expand(batch, 2)
+        if phase.shape[0] != batch:
+            raise InputError(f"phase must have shape (B, 2) or (1, 2), got {tuple(phase.shape)}")
+        return phase
+
+    def layer_noise_strides(self) -> list[int]:
+        """Output pixels per feature pixel of the layer each noise entry feeds (spatial latent: ``2**n_up``)."""
+        return [self._stride()] * self.noise_offset + [self._block_stride(i // 2) for i in range(2 * self.cfg.n_up)]
+
+    def synthesis_network(self, ws: torch.Tensor, pattern: torch.Tensor | None, noise: list[torch.Tensor],
+                          size, offset: tuple[int, int] | None = None) -> torch.Tensor:
+        """The network proper on (phase-aligned) inputs: start grid, synthesis blocks, output activation.
+
+        ``noise`` holds one entry per layer at that layer's resolution (phase-aligned full-resolution fields
+        already subsampled); ``size`` and ``offset`` as in :meth:`start_grid`. No validation, no rolls:
+        :meth:`synthesis` and tiled synthesis (:mod:`tilegen_mi.nets.tiled`) call it.
+        """
+        k = self.noise_offset
+        x = self.start_grid(pattern, ws.shape[0], size, noise[0] if k else None, offset)
+        skip = None
+        for i, tm in enumerate(self.to_maps):
+            x = self.convs[2 * i](x, ws[:, 2 * i], noise[k + 2 * i])
+            x = self.convs[2 * i + 1](x, ws[:, 2 * i + 1], noise[k + 2 * i + 1])
+            skip = tm(x, ws[:, 2 * i + 2], skip)
+        return (torch.tanh(skip * self.out_gain) * self.out_range + 0.5).clamp(0.0, 1.0)
 
     def synthesis(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,
                   noise: list[torch.Tensor] | None = None, size: int | Sequence[int] | None = None,
@@ -376,59 +473,26 @@ class TileGenerator(nn.Module):
         Returns:
             (B, C, H, W) maps in [0, 1]: albedo RGB (linear), height, roughness(, metallic).
         """
-        if ws.ndim == 2:
-            ws = ws.unsqueeze(1).repeat(1, self.num_ws, 1)
-        if ws.ndim != 3 or ws.shape[1] != self.num_ws or ws.shape[2] != self.w_dim:
-            raise ValueError(f"ws must have shape (B, {self.num_ws}, {self.w_dim}), got {tuple(ws.shape)}")
-        b = ws.shape[0]
-        if self.cfg.conditional:
-            if pattern is None:
-                raise ValueError("this generator is conditional: pass a pattern (B, 1, H, W) in [0, 1]")
-            if pattern.ndim != 4 or pattern.shape[1] != 1:
-                raise ValueError(f"pattern must have shape (B, 1, H, W), got {tuple(pattern.shape)}")
-            if pattern.shape[0] != b:
-                if pattern.shape[0] == 1:
-                    pattern = pattern.expand(b, -1, -1, -1)
-                else:
-                    raise ValueError(f"pattern batch {pattern.shape[0]} does not match ws batch {b}")
-            size = tuple(pattern.shape[-2:])
-        size = self.check_size(self.cfg.res if size is None else size)
-        if noise is None:
-            noise = self.make_noise(b, size)
-        expected = self.noise_shapes(size)
-        if len(noise) != len(expected):
-            raise ValueError(f"expected {len(expected)} noise entries for size {size}, got {len(noise)}")
-        for n, shp in zip(noise, expected):
-            if tuple(n.shape[1:]) != shp:
-                raise ValueError(f"noise entry of shape {tuple(n.shape)} does not match (B, *{shp}) for size "
-                                 f"{size}; use make_noise(batch, size)")
-        noise = [n.expand(b, -1, -1, -1) if n.shape[0] == 1 and b > 1 else n for n in noise]
-        k = 0
-        n0 = None
-        if not self.cfg.conditional and self.cfg.spatial_latent > 0:
-            n0, k = noise[0], 1
+        ws, pattern, noise, size = self.check_synthesis_inputs(ws, pattern, noise, size)
         if self.phase_aligned:
-            if phase is None:
-                phase = self.pattern_phase(pattern, noise[k] if len(noise) > k else None)
-            phase = torch.as_tensor(phase, dtype=torch.int64).reshape(-1, 2)
-            if phase.shape[0] == 1 and b > 1:
-                phase = phase.expand(b, 2)
-            if phase.shape[0] != b:
-                raise ValueError(f"phase must have shape (B, 2) or (1, 2), got {tuple(phase.shape)}")
+            phase = self.resolve_phase(phase, pattern, noise, ws.shape[0])
             pattern = self._roll_each(pattern, phase, -1)
-            noise = [self._roll_each(n, phase, -1) for n in noise]
-            noise = noise[:k] + [n[..., ::self._block_stride(i // 2), ::self._block_stride(i // 2)]
-                                 for i, n in enumerate(noise[k:])]
-        x = self.start_grid(pattern, b, size, n0)
-        skip = None
-        for i, tm in enumerate(self.to_maps):
-            x = self.convs[2 * i](x, ws[:, 2 * i], noise[k + 2 * i])
-            x = self.convs[2 * i + 1](x, ws[:, 2 * i + 1], noise[k + 2 * i + 1])
-            skip = tm(x, ws[:, 2 * i + 2], skip)
-        out = (torch.tanh(skip * self.out_gain) * self.out_range + 0.5).clamp(0.0, 1.0)
+            # full-resolution fields, read at every f-th pixel by a layer of stride f
+            noise = [self._roll_each(n, phase, -1)[..., ::f, ::f] for n, f in zip(noise, self.layer_noise_strides())]
+        out = self.synthesis_network(ws, pattern, noise, size)
         if self.phase_aligned:
             out = self._roll_each(out, phase, 1)
         return out
+
+    def synthesis_tiled(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,
+                        noise: list[torch.Tensor] | None = None, size: int | Sequence[int] | None = None,
+                        tile: int | None = 512, margin: int | None = None, phase: torch.Tensor | None = None,
+                        **kw) -> torch.Tensor:
+        """:meth:`synthesis` computed in overlapping tiles (bounded memory, no gradients); same maps to float
+        rounding. See :func:`tilegen_mi.nets.tiled.synthesize_tiled` for the arguments."""
+        from .tiled import synthesize_tiled
+
+        return synthesize_tiled(self, ws, pattern, noise, size, tile=tile, margin=margin, phase=phase, **kw)
 
     def forward(self, z: torch.Tensor, pattern: torch.Tensor | None = None, noise=None, size=None,
                 truncation: float = 1.0) -> torch.Tensor:
