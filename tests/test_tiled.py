@@ -216,6 +216,7 @@ _PEAK = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # peak-RSS measurements depend on what else the machine runs
 def test_estimate_matches_measured_peak_rss():
     """estimate_synthesis_bytes is within a factor 2 of the peak RSS growth of a child process."""
     _shipped("stone")
@@ -224,3 +225,17 @@ def test_estimate_matches_measured_peak_rss():
     assert res.returncode == 0, res.stderr
     r = json.loads(res.stdout.strip().splitlines()[-1])
     assert 0.5 < r["estimate"] / r["growth"] < 2.0, r
+
+
+def test_generate_falls_back_to_tiles_when_the_budget_is_short(monkeypatch):
+    """`tilegen generate` synthesises in tiles when the whole image would not fit the memory budget, and the
+    maps are the same as the untiled ones."""
+    from tilegen_mi import generate as gen_mod
+    from tilegen_mi.nets import tiled
+
+    G, _ = __import__("tilegen_mi.nets", fromlist=["x"]).load_generator("stone")
+    torch.set_num_threads(1)
+    (_, full, _), = list(gen_mod.generate(G, [3], size=128))
+    monkeypatch.setattr(tiled, "choose_tile", lambda G, size, **kw: 64)
+    (_, tiles, _), = list(gen_mod.generate(G, [3], size=128))
+    assert tiles.shape == full.shape and float((tiles - full).abs().max()) < 1e-5

@@ -50,6 +50,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                                        "all, or a comma list) into OUT/export/<material>/")
 
 
+#: Largest side of the material that the flash and tiled previews are rendered from (bigger materials are
+#: area-downsampled for the previews only; the maps are written at full size).
+PREVIEW_MAX = 2048
+
+
 def write_material_folder(mat, folder, pattern=None, tiled: bool = True, tiled_res: int = 512, spp: int = 16,
                           seed: int = 0, extra_meta: dict | None = None, light_scale: float = 1.0) -> str | None:
     """Write a material folder with its previews, as ``tilegen generate`` does for every seed: the maps
@@ -64,6 +69,13 @@ def write_material_folder(mat, folder, pattern=None, tiled: bool = True, tiled_r
 
     folder = Path(folder)
     save_material(mat, folder, extra_meta=extra_meta)
+    if max(mat.albedo.shape[-2:]) > PREVIEW_MAX:  # previews of a large material from an area-downsampled copy
+        import torch.nn.functional as F
+
+        from dataclasses import replace
+
+        k = -(-max(mat.albedo.shape[-2:]) // PREVIEW_MAX)
+        mat = replace(mat.map_tensors(lambda t: F.avg_pool2d(t, k)), height_scale=mat.height_scale / k)
     save_image(folder / "flash.png", flash_display(mat))
     if pattern is not None:
         save_image(folder / "pattern.png", pattern[0])
@@ -105,7 +117,11 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
     z and the noise inputs come from ``torch.Generator().manual_seed(seed)``, so a seed always gives the
     same material at a given size.
     """
+    import sys
+
     import torch
+
+    from .nets.tiled import choose_tile, estimate_synthesis_bytes, synthesize_tiled
 
     cfg = G.cfg
     for seed in seeds:
@@ -117,8 +133,16 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
         g = torch.Generator().manual_seed(int(seed))
         z = torch.randn(1, G.z_dim, generator=g)
         noise = [torch.randn(1, *s, generator=g) for s in G.noise_shapes(out_size)]
+        side = max(out_size) if isinstance(out_size, tuple) else out_size
+        tile = choose_tile(G, out_size)  # the largest tile that fits half the available memory
         with torch.no_grad():
-            x = G(z, pat, noise=noise, size=out_size, truncation=truncation)
+            if tile >= side:
+                x = G(z, pat, noise=noise, size=out_size, truncation=truncation)
+            else:
+                print(f"generate: {side} px needs about {estimate_synthesis_bytes(G, out_size) / 2 ** 30:.1f} GiB "
+                      f"at once; synthesising in {tile} px tiles (same maps)", file=sys.stderr)
+                ws = G.mapping_forward(z, truncation=truncation)
+                x = synthesize_tiled(G, ws, pat, noise, size=out_size, tile=tile)
         yield seed, x, pat
 
 

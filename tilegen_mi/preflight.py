@@ -75,3 +75,31 @@ def check_export_formats(spec) -> list[str]:
 
 
 _EXPORT_NEEDS = {"gltf": ("pygltflib", "pygltflib"), "mtlx": ("MaterialX", "materialx"), "usd": ("pxr", "usd-core")}
+
+
+#: Capture memory model (measured on this project's CPU runs): a fixed part for torch, Dr.Jit and the
+#: models, plus bytes per material pixel for the generator activations kept for backward, the renderer's
+#: wavefront state and the loss pyramids.
+CAPTURE_BASE_BYTES = 400 * 2 ** 20
+CAPTURE_BYTES_PER_PIXEL = 2048
+
+
+def capture_memory_bytes(size: int, scale: int = 1) -> int:
+    """Estimated peak memory of a capture at ``size`` pixels with a material ``scale`` times larger."""
+    return int(CAPTURE_BASE_BYTES + CAPTURE_BYTES_PER_PIXEL * (int(size) * int(scale)) ** 2)
+
+
+def check_capture_memory(size: int, scale: int = 1, available: int | None = None) -> None:
+    """Refuse a capture whose estimated peak memory exceeds the memory available, naming the largest size
+    that fits (:class:`~tilegen_mi.errors.InputError`)."""
+    from .nets.tiled import available_memory_bytes
+
+    avail = int(available if available is not None else available_memory_bytes())
+    need = capture_memory_bytes(size, scale)
+    if need <= avail:
+        return
+    fit = int(((avail - CAPTURE_BASE_BYTES) / CAPTURE_BYTES_PER_PIXEL) ** 0.5 / max(1, scale)) // 64 * 64
+    raise InputError(f"--size {size}{f' x {scale}' if scale > 1 else ''} needs about {need / 2 ** 30:.1f} GiB, "
+                     f"{avail / 2 ** 30:.1f} GiB are available: use --size {max(fit, 64)} or less (the optimisation "
+                     f"runs at the photo's size), then `tilegen edit CAPTURE --size N` or a larger --pattern for a "
+                     f"larger material")

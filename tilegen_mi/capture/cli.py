@@ -128,6 +128,9 @@ def run(args) -> int:
     out = os.path.abspath(args.out)
     guard_out(out)  # fail before the optimisation, not after it
     export = preflight(args, options)
+    from ..preflight import check_capture_memory
+
+    check_capture_memory(options.size, options.scale or 1)  # before any work: a size that cannot fit is refused
     note = lambda m: print(m, file=sys.stderr)  # noqa: E731
     photo, pattern, info = load_inputs(args.photo, args.cls, args.pattern, size=options.size,
                                        method=options.method, scale=options.scale, notice=note)
