@@ -75,7 +75,7 @@ def test_short_gan_capture_lowers_loss_mitsuba(mi, tile_G, tile_target):
     first = res.history[0]["total"]
     assert res.final["total"] < first
     assert res.material.size == (SIZE, SIZE) and res.render.shape == (1, 3, SIZE, SIZE)
-    assert [h["shifted"] for h in res.history[:4]] == [False, True, False, True]
+    assert all(h["shifted"] for h in res.history)  # translated on every step: the loss sees across the border
     assert res.latent["ws"].shape == (1, tile_G.num_ws, tile_G.w_dim)
     assert res.height_scale > 0 and res.light_scale > 0
     res.material.validate()

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["seam_ratio", "channel_seam_ratios", "block_seam_ratios", "seam_score"]
+__all__ = ["seam_ratio", "channel_seam_ratios", "block_seam_ratios", "seam_score", "band_amplitudes",
+           "boundary_band"]
+
+_LUMA = (0.2126, 0.7152, 0.0722)
 
 
 def seam_ratio(x: torch.Tensor) -> float:
@@ -21,7 +24,32 @@ def seam_ratio(x: torch.Tensor) -> float:
     return float(seam.mean() / inner.mean().clamp_min(1e-12))
 
 
+def band_amplitudes(x: torch.Tensor) -> torch.Tensor:
+    """Relative amplitudes of the lowest spatial frequency of a periodic map, differentiable.
 
+    For (B, 3, H, W) maps (luminance, Rec. 709 weights) or (B, 1, H, W): the amplitude of the Fourier
+    component of one period per tile along x and along y, ``2 |F(k)| / (H W)``, divided by the mean.
+
+    Returns:
+        (B, 2) tensor: (along x, along y).
+    """
+    lum = (x * x.new_tensor(_LUMA).view(1, 3, 1, 1)).sum(1) if x.shape[1] == 3 else x.mean(1)
+    h, w = lum.shape[-2:]
+    ang_x = 2 * torch.pi * torch.arange(w, dtype=lum.dtype, device=lum.device) / w
+    ang_y = 2 * torch.pi * torch.arange(h, dtype=lum.dtype, device=lum.device) / h
+    px, py = lum.mean(1), lum.mean(2)  # (B, W) column means, (B, H) row means
+    ax = torch.sqrt((px * ang_x.cos()).mean(1) ** 2 + (px * ang_x.sin()).mean(1) ** 2 + 1e-12) * 2
+    ay = torch.sqrt((py * ang_y.cos()).mean(1) ** 2 + (py * ang_y.sin()).mean(1) ** 2 + 1e-12) * 2
+    return torch.stack([ax, ay], 1) / lum.mean((1, 2)).abs().clamp_min(1e-6).unsqueeze(1)
+
+
+def boundary_band(x: torch.Tensor) -> float:
+    """How strongly a tiled map shows a band at the tile boundaries: the larger of the lowest-frequency
+    relative amplitudes of :func:`band_amplitudes` (one period per tile along x, along y), max over the
+    batch. A brightness gradient across a photo baked into a periodic albedo becomes exactly this
+    component (dark on one side, bright on the other, so a step at every tile boundary); 0.03 (3 % of the
+    mean) is hardly visible."""
+    return float(band_amplitudes(x.detach().float()).max())
 
 
 def channel_seam_ratios(x: torch.Tensor) -> torch.Tensor:

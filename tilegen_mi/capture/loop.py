@@ -36,6 +36,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -50,9 +52,10 @@ from ..maps.color import tonemap
 from ..maps.material import Material
 from ..maps.resample import resize
 from .inputs import check_inputs
-from .losses import CaptureLoss
+from ..tiling import band_amplitudes, boundary_band
+from .losses import CaptureLoss, pixel_loss
 from .options import CLASS_INIT, CaptureOptions, CaptureResult
-from .params import GanParams, PixelParams, prepare_generator
+from .params import CameraField, GanParams, PixelParams, prepare_generator
 
 __all__ = ["capture", "class_generator", "embed_neutral", "initial_height_scale", "initial_ws", "make_renderer",
            "periodicity_error"]
@@ -239,6 +242,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     # ---- model, renderer, loss -------------------------------------------------------------------
     init = options.init or CLASS_INIT[cls]
     options = dataclasses.replace(options, init=init if options.method == "gan" else None)
+    if options.threads:
+        torch.set_num_threads(int(options.threads))
     G = None
     if options.method == "gan":
         G = class_generator(cls) if generator is None else generator
@@ -247,104 +252,127 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     if renderer is None:
         renderer = make_renderer(options, n)
     extractor = get_extractor(options.extractor, weights=options.vgg_weights)
-    loss_fn = CaptureLoss(target, extractor, l1_weight=options.l1_weight)
+    aligned = options.method == "pixel"  # the fair baseline: pixel-aligned loss, never shifted
+    loss_fn = pixel_loss(target, extractor) if aligned else CaptureLoss(target, extractor, l1_weight=options.l1_weight)
     h0 = options.height_scale or initial_height_scale(cls, m, G)
     log_h = torch.tensor(math.log(h0), requires_grad=options.optimize_scales)
     log_l = torch.tensor(math.log(options.light_scale), requires_grad=options.optimize_scales)
+    field = CameraField(n, options.camera_field)
     t_setup = time.perf_counter()
 
     if G is not None:
         prepare_generator(G, cls, m)
         gen = torch.Generator().manual_seed(int(options.seed))
-        params = GanParams(G, pattern, m, initial_ws(G, cls, pattern, init, gen, options, events), gen)
+        params = GanParams(G, pattern, m, initial_ws(G, cls, pattern, init, gen, options, events), gen,
+                           precision=options.precision)
     else:
         params = PixelParams(cls, m)
     t_init = time.perf_counter()
-    variables = params.tensors() + ([log_h, log_l] if options.optimize_scales else [])
-    opt = torch.optim.Adam(variables, lr=options.lr, betas=(0.9, 0.999))
+    scales = [log_h, log_l] if options.optimize_scales else []
     shift_gen = torch.Generator().manual_seed(int(options.seed) + 1)
+    band_weight = 0.0 if aligned else options.band_weight
 
-    def make_material(dy: int = 0, dx: int = 0) -> Material:
-        x = params.maps()
+    def evaluate(x: torch.Tensor, seed: int, dy: int = 0, dx: int = 0) -> tuple[dict, torch.Tensor]:
+        """Losses of maps ``x`` rolled by (dy, dx): the window's render times the camera field."""
         mat = Material.from_channels(x, height_scale=log_h.exp(), material_class=cls)
         if dy or dx:
             mat = mat.roll(dy, dx)
-        return _window(mat, n)
+        img = renderer(_window(mat, n), seed=seed, light_scale=log_l.exp()) * field()
+        losses = loss_fn(tonemap(img))
+        if band_weight:
+            band = band_amplitudes(x[:, :3]).sum(1)
+            losses["band"] = band
+            losses["total"] = losses["total"] + band_weight * band
+        return losses, img
 
-    def evaluate(mat: Material, seed: int) -> tuple[dict, torch.Tensor]:
-        img = renderer(mat, seed=seed, light_scale=log_l.exp())
-        return loss_fn(tonemap(img)), img
+    def stage(name: str, steps: int, maps_fn: Callable[[], torch.Tensor], variables: list, lr: float,
+              extra: Callable[[torch.Tensor], dict] | None = None, offset: int = 0) -> None:
+        """One Adam optimisation of ``variables`` (with roll-back on NaN/Inf), appending to ``history``."""
+        opt = torch.optim.Adam(variables, lr=lr, betas=(0.9, 0.999))
+        rollbacks = 0
+        ticker = _Progress(f"capture {cls} ({name})", steps, options)
+        for i in range(steps):
+            step = offset + i
+            t0 = time.perf_counter()
+            shifted = bool(options.shift and not aligned)
+            dy = dx = 0
+            if shifted:
+                dy, dx = (int(v) for v in torch.randint(0, m, (2,), generator=shift_gen))
+            snapshot = ([v.detach().clone() for v in variables], copy.deepcopy(opt.state_dict()))
+            x = maps_fn()
+            losses, _ = evaluate(x, options.seed * 100003 + step, dy, dx)
+            if extra is not None:
+                for k, v in extra(x).items():
+                    losses[k] = v
+                    losses["total"] = losses["total"] + v
+            total = losses["total"].sum()
+            ok = bool(torch.isfinite(total))
+            if ok:
+                opt.zero_grad(set_to_none=True)
+                total.backward()
+                ok = _finite(v.grad for v in variables if v.grad is not None)
+                if ok:
+                    opt.step()
+                    ok = _finite(v.detach() for v in variables)
+            if not ok:
+                rollbacks += 1
+                with torch.no_grad():
+                    for v, s in zip(variables, snapshot[0]):
+                        v.copy_(s)
+                opt.load_state_dict(snapshot[1])
+                lr *= 0.5
+                for g in opt.param_groups:
+                    g["lr"] = lr
+                events.append(f"step {step}: non-finite loss/gradient/variable; rolled back, lr -> {lr:g}")
+                if rollbacks > options.max_rollbacks:
+                    raise CaptureDiverged(
+                        f"capture diverged: NaN/Inf at step {step} after {options.max_rollbacks} roll-backs "
+                        f"(lr halved each time, now {lr:g}). Try a smaller --lr, another --init or --seed, or "
+                        f"check the photo and scene.")
+            rec = {"step": step, "stage": name, **{k: float(v.detach().sum()) for k, v in losses.items()},
+                   "shifted": shifted, "height_scale": float(log_h.detach().exp()),
+                   "light_scale": float(log_l.detach().exp()), "lr": lr, "ok": ok,
+                   "seconds": time.perf_counter() - t0}
+            step_times.append(rec["seconds"])
+            history.append(rec)
+            ticker.update(i, rec)
+            if callback is not None:
+                callback(step, rec)
+        ticker.close()
 
     # ---- optimisation ------------------------------------------------------------------------------
-    from ..util import progress
-
     history: list[dict] = []
-    rollbacks = 0
-    lr = options.lr
-    bar = progress(range(options.steps), total=options.steps, desc=f"capture {cls} ({options.method})",
-                   disable=None if options.progress else True)
-    step_times = []
-    for step in bar:
-        t0 = time.perf_counter()
-        shifted = bool(options.shift and step % 2 == 1)
-        dy = dx = 0
-        if shifted:
-            dy, dx = (int(v) for v in torch.randint(0, m, (2,), generator=shift_gen))
-        snapshot = ([v.detach().clone() for v in variables], copy.deepcopy(opt.state_dict()))
-        losses, _ = evaluate(make_material(dy, dx), options.seed * 100003 + step)
-        total = losses["total"].sum()
-        ok = bool(torch.isfinite(total))
-        if ok:
-            opt.zero_grad(set_to_none=True)
-            total.backward()
-            ok = _finite(v.grad for v in variables if v.grad is not None)
-            if ok:
-                opt.step()
-                ok = _finite(v.detach() for v in variables)
-        if not ok:
-            rollbacks += 1
-            with torch.no_grad():
-                for v, s in zip(variables, snapshot[0]):
-                    v.copy_(s)
-            opt.load_state_dict(snapshot[1])
-            lr *= 0.5
-            for g in opt.param_groups:
-                g["lr"] = lr
-            events.append(f"step {step}: non-finite loss/gradient/variable; rolled back, lr -> {lr:g}")
-            if rollbacks > options.max_rollbacks:
-                raise CaptureDiverged(
-                    f"capture diverged: NaN/Inf at step {step} after {options.max_rollbacks} roll-backs "
-                    f"(lr halved each time, now {lr:g}). Try a smaller --lr, another --init or --seed, or "
-                    f"check the photo and scene.")
-        rec = {"step": step, "total": float(losses["total"].detach().sum()),
-               "style": float(losses["style"].detach().sum()),
-               "l1": float(losses["l1"].detach().sum()), "shifted": shifted, "height_scale": float(log_h.detach().exp()),
-               "light_scale": float(log_l.detach().exp()), "lr": lr, "ok": ok,
-               "seconds": time.perf_counter() - t0}
-        step_times.append(rec["seconds"])
-        history.append(rec)
-        if hasattr(bar, "set_postfix"):
-            bar.set_postfix(loss=f"{rec['total']:.4g}", refresh=False)
-        if callback is not None:
-            callback(step, rec)
+    step_times: list[float] = []
+    stage(options.method, options.steps, params.maps, params.tensors() + scales + field.tensors(), options.lr)
+    latent = params.latent()
+    if options.refine:
+        with torch.no_grad():
+            anchor = params.maps(full=True).detach()
+        params = PixelParams.from_maps(anchor)
+        stage("refine", options.refine, params.maps, params.tensors() + scales + field.tensors(),
+              options.refine_lr, offset=options.steps,
+              extra=lambda x: {"prior": options.refine_weight * (x - anchor).abs().mean().reshape(1)})
     t_opt = time.perf_counter()
 
     # ---- final unshifted pass -----------------------------------------------------------------------
     with torch.no_grad():
-        x = params.maps().detach()
+        x = params.maps(full=True).detach()
         mat_full = Material.from_channels(x, height_scale=float(log_h.detach().exp()), material_class=cls)
-        losses, img = evaluate(_window(mat_full, n), options.seed * 100003 + options.steps)
+        losses, img = evaluate(x, options.seed * 100003 + options.steps + options.refine)
         final = {k: float(v.sum()) for k, v in losses.items()}
         final["style_distance"] = float(style_distance_to(tonemap(img), loss_fn.target_grams, extractor).sum())
     if not math.isfinite(final["total"]):
         raise CaptureDiverged("capture produced a non-finite final render; try a smaller --lr")
+    final["camera_field"] = field.record()
+    final["boundary_band"] = boundary_band(x[:, :3])
     meta = {"source": "capture", "method": options.method, "init": options.init, "light_scale": float(log_l.detach().exp()),
-            "capture_size": n, "steps": options.steps, "seed": options.seed}
+            "capture_size": n, "steps": options.steps, "refine": options.refine, "seed": options.seed}
     if source is not None:
         meta["generator"] = source.get("path")
     material = mat_full.replace(meta=meta)
-    latent = params.latent()
     if latent is not None:
+        # the generator's exact tileability; refined maps are per-pixel maps on the torus (periodic by
+        # construction), this checks the GAN stage they started from
         final["periodicity_error"] = periodicity_error(G, latent, pattern)
     t_end = time.perf_counter()
     timings = {"setup": t_setup - t_start, "init": t_init - t_setup, "optimise": t_opt - t_init,
@@ -355,3 +383,37 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     return CaptureResult(material=material, render=img.detach(), target=target, pattern=pattern,
                          history=history, final=final, timings=timings, options=options, latent=latent,
                          events=events, generator=source)
+
+
+class _Progress:
+    """Progress of one optimisation stage: a tqdm bar on a terminal, else (stderr redirected to a log) one
+    line every ``options.progress_every`` seconds with the step, the loss terms, s/step and the ETA."""
+
+    def __init__(self, desc: str, total: int, options: CaptureOptions):
+        from ..util import progress
+
+        self.desc, self.total = desc, total
+        self.every = float(options.progress_every)
+        tty = sys.stderr.isatty() or os.environ.get("TILEGEN_PROGRESS") == "1"
+        self.bar = progress(total=total, desc=desc, disable=not (options.progress and tty))
+        self.lines = bool(options.progress and not tty and total)
+        self.t0 = self.last = time.perf_counter()
+
+    def update(self, i: int, rec: dict) -> None:
+        self.bar.update(1)
+        self.bar.set_postfix(loss=f"{rec['total']:.4g}", refresh=False)
+        now = time.perf_counter()
+        if self.lines and (now - self.last >= self.every or i + 1 == self.total):
+            self.last = now
+            per = (now - self.t0) / (i + 1)
+            terms = ", ".join(f"{k} {rec[k]:.4g}" for k in ("style", "l1", "band", "prior") if k in rec)
+            print(f"{self.desc}: step {i + 1}/{self.total}  loss {rec['total']:.4g} ({terms})  {per:.3f} s/step  "
+                  f"ETA {_duration(per * (self.total - i - 1))}", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _duration(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"

@@ -13,10 +13,11 @@ from ..errors import InputError
 from ..features import EXTRACTORS
 from ..maps.material import Material
 from .losses import L1_WEIGHT
+from .params import PRECISIONS
 
 __all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT"]
 
-METHODS = ("gan", "pixel")
+METHODS = ("gan", "pixel", "pixel-style")
 INITS = ("mean", "random", "embed")
 RENDERERS = ("mitsuba", "builtin")
 #: Initialisation per class in the reference projector (from :data:`tilegen_mi.classes.CLASS_TABLE`).
@@ -28,7 +29,9 @@ class CaptureOptions:
     """Settings of one capture (all have the defaults of the paper / reference code unless noted).
 
     Attributes:
-        method: ``"gan"`` (W+N latent of the class generator) or ``"pixel"`` (per-pixel maps baseline).
+        method: ``"gan"`` (W+N latent of the class generator), ``"pixel"`` (the fair per-pixel baseline:
+            maps fitted with a pixel-aligned L1 loss, no translations) or ``"pixel-style"`` (per-pixel maps
+            with the GAN method's style loss and translations).
         init: ``"mean"``, ``"random"`` or ``"embed"``; ``None`` = the class default (:data:`CLASS_INIT`).
         steps: Adam steps (500).
         lr: Adam learning rate (0.02).
@@ -42,7 +45,8 @@ class CaptureOptions:
         seed: seeds initial latent/noise, translations and render noise.
         extractor: style-feature extractor name (see :func:`tilegen_mi.features.get_extractor`).
         vgg_weights: torchvision VGG19 weights file (implies the ``vgg19`` extractor for ``"default"``).
-        shift: random circular translations on odd steps.
+        shift: random circular translations of the material on every step (style-loss methods; the
+            fair ``pixel`` baseline is never shifted).
         l1_weight: weight of the 16x16 L1 term.
         embed_steps: Adam steps of the neutral-material fit for ``init="embed"``.
         height_scale: initial normal intensity (``None``: class value, see
@@ -50,7 +54,20 @@ class CaptureOptions:
         light_scale: initial light multiplier.
         optimize_scales: also optimise height and light scales (reference ``--opt_scale``).
         max_rollbacks: NaN/Inf roll-backs allowed before :class:`~tilegen_mi.errors.CaptureDiverged`.
-        progress: show a progress bar.
+        progress: show a progress bar (a terminal) or a progress line every ``progress_every`` seconds
+            (stderr redirected to a file or a pipe).
+        progress_every: seconds between progress lines when stderr is not a terminal.
+        precision: the generator's forward pass inside the optimisation: ``"bf16"`` (autocast; the final
+            maps are float32) or ``"fp32"``.
+        threads: torch CPU threads for the capture (``None``: leave torch's setting).
+        camera_field: degree of the camera's smooth log-gain field (vignetting, flash falloff) estimated
+            with the material (:class:`~tilegen_mi.capture.params.CameraField`; 0 = none).
+        band_weight: weight of the penalty on the albedo's lowest spatial frequency (one period per tile;
+            :func:`tilegen_mi.tiling.band_amplitudes`), which is what light baked into a periodic albedo
+            looks like. Style-loss methods only.
+        refine: steps of the per-pixel refinement after the GAN stage (0 = none).
+        refine_lr: Adam learning rate of the refinement (on the maps' logits).
+        refine_weight: weight of the L1 pull of the refined maps toward the GAN maps.
     """
 
     method: str = "gan"
@@ -74,6 +91,14 @@ class CaptureOptions:
     optimize_scales: bool = True
     max_rollbacks: int = 3
     progress: bool = True
+    progress_every: float = 5.0
+    precision: str = "bf16"
+    threads: Optional[int] = None
+    camera_field: int = 2
+    band_weight: float = 0.1
+    refine: int = 0
+    refine_lr: float = 0.01
+    refine_weight: float = 1.0
 
     def validate(self) -> "CaptureOptions":
         """Check every field; returns ``self``.
@@ -105,6 +130,22 @@ class CaptureOptions:
             raise InputError(f"l1_weight must be a finite number >= 0, got {self.l1_weight}")
         if self.embed_steps < 0:
             raise InputError(f"embed_steps must be >= 0, got {self.embed_steps}")
+        if self.precision not in PRECISIONS:
+            raise InputError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.threads is not None and self.threads < 1:
+            raise InputError(f"threads must be >= 1, got {self.threads}")
+        if not 0 <= self.camera_field <= 4:
+            raise InputError(f"camera_field must be a degree from 0 to 4, got {self.camera_field}")
+        for name in ("band_weight", "refine_weight"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"{name} must be a finite number >= 0, got {v}")
+        if self.refine < 0:
+            raise InputError(f"refine must be >= 0 steps, got {self.refine}")
+        if self.refine and self.method != "gan":
+            raise InputError(f"refine refines a GAN capture; method {self.method!r} is per-pixel already")
+        if not self.refine_lr > 0:
+            raise InputError(f"refine_lr must be positive, got {self.refine_lr}")
         if self.extractor not in EXTRACTORS:
             raise InputError(f"extractor must be one of {EXTRACTORS}, got {self.extractor!r}")
         return self

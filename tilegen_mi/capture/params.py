@@ -1,7 +1,7 @@
-"""What a capture optimises, as a material: the generator's W+ and noise (GAN method) or the maps
-themselves (per-pixel baseline).
+"""What a capture optimises: the generator's W+ and noise (GAN method) or the maps themselves (per-pixel
+baseline and the refinement stage), and the camera's smooth gain field (:class:`CameraField`).
 
-Both parametrisations expose ``tensors()`` (the variables of the optimiser) and ``maps()`` (the
+The material parametrisations expose ``tensors()`` (the variables of the optimiser) and ``maps()`` (the
 (1, C, M, M) map channels in [0, 1] that :meth:`~tilegen_mi.maps.material.Material.from_channels` reads).
 """
 from __future__ import annotations
@@ -14,7 +14,10 @@ import torch
 from ..classes import get_class
 from ..errors import InputError
 
-__all__ = ["prepare_generator", "GanParams", "PixelParams"]
+__all__ = ["prepare_generator", "GanParams", "PixelParams", "CameraField", "PRECISIONS"]
+
+#: Precisions of the generator's forward pass during a capture (the renderer and the losses stay float32).
+PRECISIONS = ("bf16", "fp32")
 
 
 def prepare_generator(G, cls: str, m: int) -> None:
@@ -39,10 +42,17 @@ class GanParams:
         m: material side.
         ws: (1, num_ws, w_dim) initial W+ (copied).
         gen: torch generator that draws the initial N(0, 1) noise maps.
+        precision: ``"bf16"`` runs the generator under bfloat16 autocast inside the optimisation
+            (:meth:`maps`); ``"fp32"`` does not. The final maps are always computed in float32
+            (:meth:`maps` with ``full=True``).
     """
 
-    def __init__(self, G, pattern: Optional[torch.Tensor], m: int, ws: torch.Tensor, gen: torch.Generator):
+    def __init__(self, G, pattern: Optional[torch.Tensor], m: int, ws: torch.Tensor, gen: torch.Generator,
+                 precision: str = "fp32"):
+        if precision not in PRECISIONS:
+            raise InputError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.G, self.pattern, self.m = G, pattern, m
+        self.precision = precision
         self.ws = ws.detach().clone().requires_grad_(True)
         self.noise = [n.detach().clone().requires_grad_(True) for n in G.make_noise(1, m, generator=gen)]
         # phase-aligned generators: fix the pattern's phase once, so that optimising the noise (which breaks
@@ -52,8 +62,12 @@ class GanParams:
     def tensors(self) -> list[torch.Tensor]:
         return [self.ws, *self.noise]
 
-    def maps(self) -> torch.Tensor:
-        return self.G.synthesis(self.ws, self.pattern, self.noise, size=self.m, phase=self.phase)
+    def maps(self, full: bool = False) -> torch.Tensor:
+        """(1, C, m, m) float32 maps; ``full=True`` forces a float32 forward pass."""
+        fast = self.precision == "bf16" and not full
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=fast):
+            x = self.G.synthesis(self.ws, self.pattern, self.noise, size=self.m, phase=self.phase)
+        return x.float()
 
     def latent(self) -> dict:
         """Detached copy: ``{"ws", "noise", "phase"}`` (see ``CaptureResult.latent``)."""
@@ -62,18 +76,72 @@ class GanParams:
 
 
 class PixelParams:
-    """Sigmoid logits of every map of class ``cls`` at ``m`` x ``m`` (flat ``init_value`` start)."""
+    """Sigmoid logits of every map of class ``cls`` at ``m`` x ``m`` (flat ``init_value`` start).
+
+    The maps live on the torus (every loss evaluation rolls them circularly), so they tile exactly by
+    construction. :meth:`from_maps` starts from given maps instead (the refinement stage).
+    """
 
     def __init__(self, cls: str, m: int, init_value: float = 0.5):
         c = get_class(cls).channels
         logit = math.log(init_value / (1 - init_value))
         self.logits = torch.full((1, c, m, m), logit, requires_grad=True)
 
+    @classmethod
+    def from_maps(cls, maps: torch.Tensor, eps: float = 1e-3) -> "PixelParams":
+        """Per-pixel parameters whose :meth:`maps` equal ``maps`` (1, C, M, M) in [0, 1] (clamped to
+        [eps, 1 - eps], where the logit is finite)."""
+        self = cls.__new__(cls)
+        p = maps.detach().float().clamp(eps, 1 - eps)
+        self.logits = torch.log(p / (1 - p)).requires_grad_(True)
+        return self
+
     def tensors(self) -> list[torch.Tensor]:
         return [self.logits]
 
-    def maps(self) -> torch.Tensor:
+    def maps(self, full: bool = False) -> torch.Tensor:
         return torch.sigmoid(self.logits)
 
     def latent(self) -> None:
         return None
+
+
+class CameraField:
+    """The photo's smooth exposure field: a low-order polynomial in log gain, fixed in image space.
+
+    A phone flash photo is darker towards its corners (vignetting), brighter towards wherever the flash
+    points (falloff that the co-located point light does not model) and exposed by an unknown gain. The
+    light scale models the gain; this field models the rest as ``exp(sum_k c_k x^i y^j)`` over the monomials
+    of degree 1..``degree`` of the image coordinates x, y in [-1, 1] (degree 2: x, y, x^2, xy, y^2). It
+    multiplies the linear render before the tone map, in the photo's frame: the material is rolled
+    under it, so an image-fixed brightness change cannot be explained by the material (which moves) and
+    ends up here instead of in the albedo.
+
+    Args:
+        res: render side N.
+        degree: highest total degree (0 = no field: :meth:`__call__` returns 1).
+    """
+
+    def __init__(self, res: int, degree: int = 2):
+        self.degree = int(degree)
+        t = torch.linspace(-1.0, 1.0, int(res))
+        yy, xx = torch.meshgrid(t, t, indexing="ij")
+        terms = [(i, d - i) for d in range(1, self.degree + 1) for i in range(d + 1)]
+        self.terms = terms
+        self.basis = torch.stack([xx ** i * yy ** j for i, j in terms]) if terms else torch.zeros(0, res, res)
+        self.coef = torch.zeros(len(terms), requires_grad=bool(terms))
+
+    def tensors(self) -> list[torch.Tensor]:
+        return [self.coef] if self.terms else []
+
+    def __call__(self) -> torch.Tensor:
+        """(1, 1, N, N) gain (1 everywhere for degree 0)."""
+        if not self.terms:
+            return torch.ones(1, 1, *self.basis.shape[-2:])
+        return torch.exp(torch.einsum("k,khw->hw", self.coef, self.basis))[None, None]
+
+    def record(self) -> dict:
+        """``{"x^i y^j": coefficient}`` and the field's min/max gain, for ``run.json``."""
+        g = self().detach()
+        return {"coefficients": {f"x^{i} y^{j}": round(float(c), 5) for (i, j), c in zip(self.terms, self.coef.detach())},
+                "min_gain": round(float(g.min()), 4), "max_gain": round(float(g.max()), 4)}

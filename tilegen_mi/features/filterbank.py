@@ -53,6 +53,74 @@ def _local_mean(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.
     return up[..., 4:4 + h, 4:4 + w]
 
 
+#: Smallest image side filtered through the FFT (smaller pyramid levels use direct convolution).
+FFT_MIN_SIDE = 32
+
+
+def _nice(n: int) -> int:
+    """The smallest even integer >= n whose only prime factors are 2, 3 and 5 (fast FFT sizes)."""
+    n += n % 2
+    while True:
+        m = n
+        for p in (2, 3, 5):
+            while m % p == 0:
+                m //= p
+        if m == 1:
+            return n
+        n += 2
+
+
+def _kernel_spectrum(bank: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(O, h, w//2+1) conjugate spectrum of the (O, 1, k, k) kernels embedded around the origin, so that
+    ``irfft2(rfft2(x) * S)`` is the circular cross-correlation that ``F.conv2d`` computes."""
+    o, _, kh, kw = bank.shape
+    emb = torch.zeros(o, h, w, dtype=bank.dtype, device=bank.device)
+    emb[:, :kh, :kw] = bank[:, 0]
+    emb = torch.roll(emb, (-(kh // 2), -(kw // 2)), dims=(1, 2))
+    return torch.fft.rfft2(emb).conj()
+
+
+class _SpectrumCache:
+    """Kernel spectra per (bank, FFT size, dtype); the banks are frozen buffers, so they never go stale."""
+
+    def __init__(self):
+        self._d: dict = {}
+
+    def get(self, name: str, bank: torch.Tensor, h: int, w: int) -> torch.Tensor:
+        key = (name, h, w, bank.dtype, bank.device)
+        s = self._d.get(key)
+        if s is None:
+            s = self._d[key] = _kernel_spectrum(bank, h, w)
+        return s
+
+
+def _fft_filter(x: torch.Tensor, banks: list[tuple[str, torch.Tensor]], pad: int, mode: str,
+                cache: _SpectrumCache) -> list[torch.Tensor]:
+    """Filter every channel of ``x`` (B, C, H, W) with every bank (O, 1, k, k) (k <= 2 pad + 1) through
+    one FFT: returns, per bank, (B, C * O, H, W) ordered channel-major (channel 0's O responses first), the
+    same values as ``F.conv2d(pad2d(x, k//2, k//2, mode), bank)`` per channel.
+
+    Circular mode transforms the image as it is. Reflection pads by ``pad`` on every side (plus a few
+    reflected pixels to reach a fast FFT size), so the circular wrap of the transform never reaches the
+    pixels that are kept.
+    """
+    b, c, h, w = x.shape
+    if mode == "circular":
+        xp, oy, ox = x, 0, 0
+    else:
+        hh, ww = _nice(h + 2 * pad), _nice(w + 2 * pad)
+        xp = F.pad(x, (pad, ww - w - pad, pad, hh - h - pad), mode="reflect")
+        oy, ox = pad, pad
+    hp, wp = xp.shape[-2:]
+    spec = torch.fft.rfft2(xp)  # (B, C, hp, wp//2+1)
+    out = []
+    for name, bank in banks:
+        s = cache.get(name, bank.to(x.dtype), hp, wp)  # (O, hp, wp//2+1)
+        r = torch.fft.irfft2(spec.unsqueeze(2) * s, s=(hp, wp))  # (B, C, O, hp, wp)
+        out.append(r[..., oy:oy + h, ox:ox + w].reshape(b, c * bank.shape[0], h, w))
+    return out
+
+
 def _energy(r: torch.Tensor) -> torch.Tensor:
     """Even/odd pairs (B, 2K, H, W) -> local energy (B, K, H, W) = sqrt(even^2 + odd^2)."""
     return torch.sqrt(r[:, 0::2] ** 2 + r[:, 1::2] ** 2 + 1e-8)
@@ -108,6 +176,10 @@ class FilterBank(FeatureExtractor):
         moments: weighted Gram blocks plus channel means/stds (True) or the plain Gram vector (False).
         stat_scale: overall factor of the weighted statistics (keeps the distance in the range of the
             plain Gram distance of the v1 bank, which the capture's L1 weight was set against).
+        fft: filter levels of side >= :data:`FFT_MIN_SIDE` through the FFT (the same responses as the
+            direct convolutions up to float rounding; forward and backward several times faster on the
+            CPU, where the backward pass of these thin convolutions is slow). ``False``: direct
+            convolutions everywhere.
     """
 
     name = "filterbank"
@@ -116,8 +188,10 @@ class FilterBank(FeatureExtractor):
                  norm_sigma: float = 8.0, padding: str = "reflect", orientations: int = 4,
                  lum_bands: Sequence[tuple[int, float, float]] = _LUM_BANDS,
                  opp_bands: Sequence[tuple[int, float, float]] = _OPP_BANDS, moments: bool = True,
-                 stat_scale: float = 0.55):
+                 stat_scale: float = 0.55, fft: bool = True):
         super().__init__()
+        self.fft = bool(fft)
+        self._spectra = _SpectrumCache()
         if padding not in ("reflect", "circular"):
             raise ValueError(f"padding must be 'reflect' or 'circular', got {padding!r}")
         if not lum_bands:
@@ -170,6 +244,10 @@ class FilterBank(FeatureExtractor):
             chrom = x[:, :2] / (x.sum(1, keepdim=True) + 0.03)
             resp = [lum, chrom * self.kc]
             ln = lum / (_local_mean(lum, self.norm_sigma, self.padding) + 0.02)
+            if self.fft and min(x.shape[-2:]) >= FFT_MIN_SIDE:
+                resp += self._fft_responses(x, ln)
+                out.append(torch.cat(resp, 1))
+                continue
             for name in self._lum:
                 bank = getattr(self, name)
                 p = bank.shape[-1] // 2
@@ -183,6 +261,20 @@ class FilterBank(FeatureExtractor):
                     resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
             out.append(torch.cat(resp, 1))
         return out
+
+    def _fft_responses(self, x: torch.Tensor, ln: torch.Tensor) -> list[torch.Tensor]:
+        """The texture channels of one level through the FFT (same values and order as the convolutions)."""
+        lum_banks = [(n, getattr(self, n)) for n in self._lum]
+        pad = max(b.shape[-1] // 2 for _, b in lum_banks)
+        resp = [_energy(r) * self.kt for r in _fft_filter(ln, lum_banks, pad, self.padding, self._spectra)]
+        if self._opp:
+            opp = F.conv2d((x - self.mean) / self.std, self.opp)
+            opp_banks = [(n, getattr(self, n)) for n in self._opp]
+            pad = max(b.shape[-1] // 2 for _, b in opp_banks)
+            for (_, bank), r in zip(opp_banks, _fft_filter(opp, opp_banks, pad, self.padding, self._spectra)):
+                nb = bank.shape[0]
+                resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
+        return resp
 
     def style_vector(self, x: torch.Tensor) -> torch.Tensor:
         """Weighted Gram entries plus channel means and standard deviations of every level.
