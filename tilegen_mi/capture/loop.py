@@ -129,12 +129,13 @@ def periodicity_error(G, latent: dict, pattern: Optional[torch.Tensor] = None) -
 
 
 def embed_neutral(G, cls: str, pattern: Optional[torch.Tensor], steps: int = 300, lr: float = 0.02,
-                  seed: int = 0) -> torch.Tensor:
+                  seed: int = 0, precision: str = "fp32") -> torch.Tensor:
     """Fit W (one w broadcast to all layers, then W+) so that G renders a flat neutral material.
 
     Works at the generator's training resolution (the top-left training-size window of the pattern for
     conditional models) with fixed noise. Target: the class's ``embed_target`` (albedo 0.5, roughness 0.5;
-    metal: 0.3 and metallic 0.9) and a flat normal (height gradients 0). Returns (1, num_ws, w_dim), detached.
+    metal: 0.3 and metallic 0.9) and a flat normal (height gradients 0). ``precision="bf16"`` runs the
+    generator under bfloat16 autocast (the loss stays float32). Returns (1, num_ws, w_dim), detached.
     """
     res = G.cfg.res
     pat = None
@@ -151,7 +152,9 @@ def embed_neutral(G, cls: str, pattern: Optional[torch.Tensor], steps: int = 300
     tgt = get_class(cls).embed_target
     opt = torch.optim.Adam([ws], lr=lr)
     for _ in range(int(steps)):
-        x = G.synthesis(ws, pat, noise, size=res)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            x = G.synthesis(ws, pat, noise, size=res)
+        x = x.float()
         loss = F.mse_loss(x[:, :3], torch.full_like(x[:, :3], tgt["albedo"]))
         loss = loss + F.mse_loss(x[:, 4:5], torch.full_like(x[:, 4:5], tgt["roughness"]))
         h = x[:, 3:4]
@@ -180,7 +183,8 @@ def initial_ws(G, cls: str, pattern: Optional[torch.Tensor], init: str, gen: tor
         z = torch.randn(1, G.z_dim, generator=gen).to(G.w_avg.device)
         with torch.no_grad():
             return G.mapping_forward(z, update_w_avg=False)
-    return embed_neutral(G, cls, pattern, steps=options.embed_steps, lr=options.lr, seed=options.seed)
+    return embed_neutral(G, cls, pattern, steps=options.embed_steps, lr=options.lr, seed=options.seed,
+                         precision=options.precision)
 
 
 def _window(mat: Material, n: int) -> Material:

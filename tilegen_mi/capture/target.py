@@ -9,7 +9,11 @@ different places of the larger material). The window is rendered like a phone fl
 * exposure gain and white-balance jitter;
 * vignetting ``1 - v r^2`` (r = distance from the centre, 1 at the corners);
 * sensor noise on the linear signal (shot noise ``~ sqrt(x)`` + read noise);
-* clamp + gamma 2.2 (the display convention) and 8-bit quantisation.
+* clamp + gamma 2.2 (the display convention) and 8-bit quantisation;
+* optionally (the benchmark): a render by another model (``render``, e.g. Mitsuba's ``principled`` BSDF with
+  other specular, sheen and clearcoat), an extra off-axis flash falloff (``falloff_offset``: the ratio of
+  the cos/d^2 irradiance of a flash moved there to the co-located one's, as when the flash is not aimed at
+  the centre) and JPEG compression (``jpeg_quality``).
 
 Everything is deterministic in (class, seed, res).
 """
@@ -47,7 +51,9 @@ class PhotoTarget:
 def photo_like_target(cls: str, seed: int, res: int = 256, extent: float = 1.5,
                       light_offset: tuple[float, float] | None = None, vignetting: float = 0.18,
                       shot_noise: float = 0.004, read_noise: float = 0.004, gain_jitter: float = 0.08,
-                      wb_jitter: float = 0.04, pattern_res: Optional[int] = None) -> PhotoTarget:
+                      wb_jitter: float = 0.04, pattern_res: Optional[int] = None, render=None,
+                      falloff_offset: tuple[float, float] | None = None,
+                      jpeg_quality: Optional[int] = None) -> PhotoTarget:
     """Make a phone-flash-like photo of a procedural material.
 
     Args:
@@ -65,6 +71,11 @@ def photo_like_target(cls: str, seed: int, res: int = 256, extent: float = 1.5,
         wb_jitter: relative per-channel white-balance jitter (uniform +-).
         pattern_res: return the pattern at this side instead of ``res`` (a larger pattern gives a larger
             capture; it is cropped from a correspondingly larger window of the procedural material).
+        render: ``render(material) -> (1, 3, res, res)`` linear radiance of the window under the photo's
+            light (default: the built-in flash model with the light at ``light_offset``).
+        falloff_offset: (x, y) in plane units: multiply by the irradiance ratio of a flash at (x, y, 4) to
+            the co-located one on the plane (a brighter side and a darker side); None = none.
+        jpeg_quality: JPEG-compress the 8-bit photo at this quality (None = none).
 
     Returns:
         A :class:`PhotoTarget`.
@@ -100,17 +111,50 @@ def photo_like_target(cls: str, seed: int, res: int = 256, extent: float = 1.5,
     gain = float(u(1 - gain_jitter, 1 + gain_jitter))
     wb = u(1 - wb_jitter, 1 + wb_jitter, (3,)).view(1, 3, 1, 1)
     with torch.no_grad():
-        clean = render_flash(win, light_pos=lp)
+        clean = render_flash(win, light_pos=lp) if render is None else render(win).detach().float()
         yy, xx = torch.meshgrid(torch.linspace(-1, 1, res), torch.linspace(-1, 1, res), indexing="ij")
         r2 = (xx ** 2 + yy ** 2) / 2.0
         lin = clean * gain * wb * (1 - vignetting * r2)
+        if falloff_offset is not None:
+            lin = lin * _falloff_ratio(res, falloff_offset)
         sigma = torch.sqrt((shot_noise ** 2) * lin.clamp_min(0) + read_noise ** 2)
         lin = lin + sigma * torch.randn(lin.shape, generator=g)
         photo = torch.round(tonemap(lin) * 255.0) / 255.0
+        if jpeg_quality is not None:
+            photo = _jpeg(photo, int(jpeg_quality))
     meta = {"class": cls, "seed": int(seed), "res": int(res), "period": big, "offset": [oy, ox],
             "light_pos": list(lp), "gain": gain, "white_balance": wb.flatten().tolist(), "vignetting": vignetting,
-            "shot_noise": shot_noise, "read_noise": read_noise}
+            "shot_noise": shot_noise, "read_noise": read_noise, "renderer": "builtin" if render is None else "given",
+            "falloff_offset": None if falloff_offset is None else list(falloff_offset), "jpeg_quality": jpeg_quality}
     return PhotoTarget(photo=photo.clamp(0, 1), material=win, pattern=pat_win, clean=clean, meta=meta)
+
+
+def _falloff_ratio(res: int, offset: tuple[float, float]) -> torch.Tensor:
+    """(1, 1, res, res): cos/d^2 irradiance of a flash at (x, y, 4) over that of the co-located flash."""
+    from ..render import plane_points
+
+    p = plane_points(res, res)
+
+    def irr(lx, ly):
+        d = torch.tensor([lx, ly, 4.0]).view(1, 3, 1, 1) - p
+        d2 = (d * d).sum(1, keepdim=True)
+        return d[:, 2:3] / d2.sqrt() / d2
+
+    return irr(float(offset[0]), float(offset[1])) / irr(0.0, 0.0)
+
+
+def _jpeg(img: torch.Tensor, quality: int) -> torch.Tensor:
+    """Round-trip a (1, 3, H, W) display image in [0, 1] through 8-bit JPEG at ``quality``."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    a = (img[0].permute(1, 2, 0).clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8)
+    buf = io.BytesIO()
+    Image.fromarray(a).save(buf, format="JPEG", quality=quality)
+    b = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"), dtype=np.float32) / 255.0
+    return torch.from_numpy(b).permute(2, 0, 1)[None].contiguous()
 
 
 def flash_falloff(res: int, light_pos=(0.0, 0.0, 4.0)) -> torch.Tensor:
