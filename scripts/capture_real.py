@@ -13,7 +13,10 @@ repository) and is checked for:
   ``../shared/tools/seam.py`` (independent of this package; about 1.2 or less for an exact tile) on the
   captured albedo, height and roughness PNGs, and the package's own
   :func:`~tilegen_mi.tiling.seam_ratio`;
-* the style distance of the final render to the photo.
+* the style distance of the final render to the photo;
+* light baked into the albedo: :func:`~tilegen_mi.tiling.boundary_band` of the captured albedo (the
+  amplitude of its lowest spatial frequency, one period per tile, relative to its mean; a band at the tile
+  boundaries when large).
 
 ``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
 render, maps; no photo pixels) for the first ``--sheet-count`` captures of each class.
@@ -66,6 +69,8 @@ def main(argv=None) -> int:
     ap.add_argument("--photos", type=Path, default=PHOTOS)
     ap.add_argument("--classes", default="tile,leather,stone,metal")
     ap.add_argument("--max-per-class", type=int, default=None)
+    ap.add_argument("--only", default=None, help="comma-separated photo names (file stems) to capture")
+    ap.add_argument("--refine", type=int, default=0, help="per-pixel refinement steps after the GAN stage")
     ap.add_argument("--size", type=int, default=128, help="capture resolution (default 128)")
     ap.add_argument("--steps", type=int, default=150, help="steps per capture (default 150)")
     ap.add_argument("--renderer", default="mitsuba", choices=("mitsuba", "builtin"))
@@ -88,7 +93,7 @@ def main(argv=None) -> int:
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
-    from tilegen_mi.tiling import seam_ratio
+    from tilegen_mi.tiling import boundary_band, seam_ratio
 
     manifest = json.loads(man_path.read_text())
     classes = [c.strip() for c in args.classes.split(",") if c.strip()]
@@ -97,6 +102,8 @@ def main(argv=None) -> int:
         if e["class"] not in classes:
             continue
         if args.max_per_class is not None and per_class.get(e["class"], 0) >= args.max_per_class:
+            continue
+        if args.only and Path(e["photo"]).stem not in args.only.split(","):
             continue
         pat = pick_pattern(e, manifest, i) if e["class"] in ("tile", "leather") else None
         if e["class"] in ("tile", "leather") and pat is None:
@@ -113,7 +120,8 @@ def main(argv=None) -> int:
         photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
                                            None if pat is None else args.photos / pat, size=args.size,
                                            notice=lambda m: print(m, file=sys.stderr))
-        opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False)
+        opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False,
+                              refine=args.refine)
         t0 = time.perf_counter()
         row = {"class": cls, "photo": e["photo"], "pattern": pat}
         try:
@@ -133,6 +141,7 @@ def main(argv=None) -> int:
                    style_distance=res.final["style_distance"], final=res.final, height_scale=res.height_scale,
                    light_scale=res.light_scale, seam_tool=ext,
                    seam_ratio={k: round(seam_ratio(v), 3) for k, v in maps.items()},
+                   boundary_band=round(boundary_band(m.albedo), 4), camera_field=res.final.get("camera_field"),
                    periodicity_error=res.final.get("periodicity_error"),
                    tileable=bool(res.final.get("periodicity_error", 1.0) < 1e-4), folder=str(out),
                    events=res.events)
@@ -161,8 +170,10 @@ def main(argv=None) -> int:
                                                       if r.get("periodicity_error") is not None), default=None),
                         "style_distance_mean": (sum(r["style_distance"] for r in done) / len(done)) if done else None,
                         "max_seam_tool": max((max(r["seam_tool"].values()) for r in done if r.get("seam_tool")),
-                                             default=None)}
-    result = {"settings": {"size": args.size, "steps": args.steps, "renderer": args.renderer,
+                                             default=None),
+                        "max_seam_ratio": max((max(r["seam_ratio"].values()) for r in done), default=None),
+                        "max_boundary_band": max((r["boundary_band"] for r in done), default=None)}
+    result = {"settings": {"size": args.size, "steps": args.steps, "refine": args.refine, "renderer": args.renderer,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}
     if args.json:

@@ -1,5 +1,6 @@
 """Capture: end-to-end runs on tiny models, bad inputs, NaN handling, atomic outputs."""
 import json
+import math
 import warnings
 
 import pytest
@@ -307,3 +308,73 @@ def test_loss_plot_draws_png(tmp_path):
     im = Image.open(p)
     assert im.size == (720, 400)
     assert len(set(im.convert("RGB").tobytes())) > 5  # not blank
+
+
+# ---------------------------------------------------------------------------------------------
+# fair baseline, refinement, camera field, boundary band, progress lines
+# ---------------------------------------------------------------------------------------------
+def test_boundary_band_measures_the_lowest_frequency():
+    from tilegen_mi.tiling import band_amplitudes, boundary_band
+
+    flat = torch.full((1, 3, 64, 64), 0.4)
+    assert boundary_band(flat) < 1e-4
+    t = torch.arange(64) / 64
+    ramp = flat * (1 + 0.1 * torch.cos(2 * torch.pi * t)).view(1, 1, 1, 64)  # one period across x
+    assert boundary_band(ramp) == pytest.approx(0.1, rel=1e-3)
+    a = band_amplitudes(ramp.transpose(2, 3))
+    assert float(a[0, 1]) == pytest.approx(0.1, rel=1e-3) and float(a[0, 0]) < 1e-4
+    fine = flat * (1 + 0.1 * torch.cos(2 * torch.pi * 4 * t)).view(1, 1, 1, 64)  # texture, not a band
+    assert boundary_band(fine) < 1e-4
+
+
+def test_camera_field_is_smooth_and_starts_at_one():
+    from tilegen_mi.capture.params import CameraField
+
+    f = CameraField(32, 2)
+    assert f.terms == [(0, 1), (1, 0), (0, 2), (1, 1), (2, 0)] and torch.allclose(f(), torch.ones(1, 1, 32, 32))
+    with torch.no_grad():
+        f.coef[f.terms.index((2, 0))] = -0.3  # x^2: darker left and right edges
+        g = f()
+    assert float(g[0, 0, 16, 0]) == pytest.approx(math.exp(-0.3), rel=1e-5) and float(g[0, 0, 16, 16]) > 0.99
+    assert CameraField(32, 0).tensors() == [] and torch.equal(CameraField(32, 0)(), torch.ones(1, 1, 32, 32))
+
+
+def test_fair_pixel_baseline_is_pixel_aligned_and_pixel_style_is_not(stone_target):
+    res = opt.capture(stone_target.photo, "stone", method="pixel", steps=4, size=SIZE, renderer="builtin",
+                      progress=False)
+    assert not any(h["shifted"] for h in res.history) and all(h["style"] == 0 for h in res.history)
+    assert res.final["total"] < res.history[0]["total"] and "band" not in res.final
+    assert res.final["style_distance"] > 0  # still reported, against the photo
+    res2 = opt.capture(stone_target.photo, "stone", method="pixel-style", steps=3, size=SIZE, renderer="builtin",
+                       progress=False)
+    assert all(h["shifted"] for h in res2.history) and res2.history[0]["style"] > 0
+    assert "band" in res2.history[0] and res2.latent is None
+    with pytest.raises(ValueError, match="refine"):
+        opt.capture(stone_target.photo, "stone", method="pixel", refine=2)
+    with pytest.raises(ValueError, match="precision"):
+        opt.capture(stone_target.photo, "stone", precision="fp8")
+
+
+def test_refinement_stays_tileable_and_near_the_gan_maps(tile_G, tile_target):
+    kw = dict(pattern=tile_target.pattern, generator=tile_G, steps=4, size=SIZE, renderer="builtin",
+              progress=False, seed=2)
+    gan = opt.capture(tile_target.photo, "tile", **kw)
+    ref = opt.capture(tile_target.photo, "tile", refine=5, **kw)
+    stages = [h["stage"] for h in ref.history]
+    assert stages == ["gan"] * 4 + ["refine"] * 5 and [h["step"] for h in ref.history] == list(range(9))
+    assert all("prior" in h for h in ref.history[4:])
+    d = (ref.material.albedo - gan.material.albedo).abs()
+    assert 0 < float(d.max()) and float(d.mean()) < 0.05  # refined, but near the GAN maps
+    assert ref.material.size == (SIZE, SIZE) and ref.material.meta["refine"] == 5
+    assert ref.final["periodicity_error"] < 1e-5  # of the GAN stage the refinement started from
+    assert seam_ratio(ref.material.albedo) < 1.6 and "camera_field" in ref.final
+
+
+def test_progress_lines_when_stderr_is_not_a_terminal(stone_G, stone_target, capsys, monkeypatch):
+    monkeypatch.delenv("TILEGEN_PROGRESS", raising=False)
+    res = opt.capture(stone_target.photo, "stone", generator=stone_G, steps=3, size=SIZE, renderer="builtin",
+                      embed_steps=1, progress=True, progress_every=0.0)
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("capture stone (gan)")]
+    assert len(lines) == 3 and "step 3/3" in lines[-1] and "s/step" in lines[-1] and "ETA" in lines[-1]
+    assert "style" in lines[-1] and "l1" in lines[-1]
+    assert len(res.history) == 3 and all("seconds" in h for h in res.history)

@@ -193,3 +193,20 @@ def test_vgg19_bad_weights_give_clear_errors(tmp_path):
 def test_extractor_rejects_bad_input():
     with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
         feat.get_extractor()(torch.rand(1, 1, 32, 32))
+
+
+@pytest.mark.parametrize("padding", ["reflect", "circular"])
+def test_filterbank_fft_matches_direct_convolution(padding):
+    x = _img(10, 64, b=2)
+    fast = feat.FilterBank(padding=padding).freeze()
+    slow = feat.FilterBank(padding=padding, fft=False).freeze()
+    assert fast.fft and not slow.fft
+    for a, b in zip(fast(x), slow(x)):
+        assert a.shape == b.shape and float((a - b).abs().max()) < 1e-4 * float(b.abs().max())
+    va, vb = feat.style_features(x, fast), feat.style_features(x, slow)
+    assert float((va - vb).abs().max()) < 1e-4 * float(vb.abs().mean())
+    xa = x.clone().requires_grad_(True)
+    xb = x.clone().requires_grad_(True)
+    (ga,) = torch.autograd.grad(feat.style_features(xa, fast).sum(), xa)
+    (gb,) = torch.autograd.grad(feat.style_features(xb, slow).sum(), xb)
+    assert float((ga - gb).abs().max()) < 1e-3 * float(gb.abs().max())

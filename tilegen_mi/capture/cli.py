@@ -19,11 +19,13 @@ import sys
 from ..classes import CLASSES
 from ..errors import InputFileNotFound
 from .options import CLASS_INIT, INITS, METHODS, RENDERERS, CaptureOptions
+from .params import PRECISIONS
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
 _FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "seed", "extractor",
-              "vgg_weights", "l1_weight", "embed_steps")
+              "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_weight", "precision", "camera_field",
+              "band_weight", "threads")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -37,8 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the photo's extent, or an integer multiple of its side for a larger material")
     p.add_argument("--out", required=True, help="output folder (written atomically)")
     p.add_argument("--method", choices=METHODS, default=d.method,
-                   help=f"gan: optimise the generator's W+ and noise; pixel: per-pixel maps baseline "
-                        f"(default {d.method})")
+                   help=f"gan: optimise the generator's W+ and noise; pixel: per-pixel maps fitted with a "
+                        f"pixel-aligned L1 loss (the baseline); pixel-style: per-pixel maps with the GAN "
+                        f"method's style loss (default {d.method})")
     p.add_argument("--init", choices=INITS, default=d.init,
                    help=f"latent initialisation (default per class: {init_help})")
     p.add_argument("--steps", type=int, default=d.steps, help=f"optimisation steps (default {d.steps})")
@@ -68,9 +71,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="do not optimise the height-to-normal intensity and the light scale")
     p.add_argument("--vgg-weights", default=d.vgg_weights,
                    help="torchvision VGG19 state dict (.pth/.safetensors) for the style loss")
-    p.add_argument("--no-shift", action="store_true", help="disable the random translations on odd steps")
+    p.add_argument("--no-shift", action="store_true", help="disable the random translations (every step)")
     p.add_argument("--no-tiled", action="store_true", help="skip the 2x2 tiled preview render")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads (2 on a 2-core machine)")
+    p.add_argument("--refine", type=int, default=d.refine, metavar="STEPS",
+                   help=f"after the GAN stage, refine the maps per pixel for STEPS steps, kept near the GAN maps "
+                        f"(default {d.refine})")
+    p.add_argument("--refine-weight", type=float, default=d.refine_weight,
+                   help=f"weight of the pull toward the GAN maps during --refine (default {d.refine_weight})")
+    p.add_argument("--precision", choices=PRECISIONS, default=d.precision,
+                   help=f"generator forward pass in the loop (default {d.precision}; final maps are float32)")
+    p.add_argument("--camera-field", type=int, default=d.camera_field, metavar="DEGREE",
+                   help=f"degree of the smooth exposure field (vignetting, flash falloff) fitted with the "
+                        f"material, 0 = none (default {d.camera_field})")
+    p.add_argument("--band-weight", type=float, default=d.band_weight,
+                   help=f"penalty on the albedo's lowest spatial frequency, i.e. light baked in as a band at the "
+                        f"tile boundaries (default {d.band_weight})")
 
 
 def options_from_args(args) -> CaptureOptions:
@@ -81,14 +97,10 @@ def options_from_args(args) -> CaptureOptions:
 
 
 def run(args) -> int:
-    import torch
-
     from .inputs import load_inputs
     from .loop import capture
     from .report import guard_out, write_outputs
 
-    if args.threads:
-        torch.set_num_threads(int(args.threads))
     options = options_from_args(args)
     if args.scene is not None and not os.path.isfile(args.scene):
         raise InputFileNotFound(f"--scene {args.scene}: no such scene file")
