@@ -228,8 +228,9 @@ def run_bench(args) -> dict:
                    "truth_bsdf": bsdf_values, "falloff_offset": falloff, "jpeg_quality": quality,
                    "events": res.events, **compare(res.material, tgt.material, renderers, n, truth_r)}
             rows.append(row)
-            print(json.dumps({k: row[k] for k in ("class", "seed", "method", "seconds", "style", "leakage",
-                                                  "map_mean", "seam", "band")}), file=sys.stderr, flush=True)
+            if args.rows:  # one JSON line per finished capture, so that partial runs can be merged
+                with open(args.rows, "a") as f:
+                    f.write(json.dumps(row, default=float) + "\n")
             if args.out:
                 from tilegen_mi.capture.report import write_outputs
 
@@ -254,6 +255,18 @@ LEVERS = (
     ("+ FFT filter bank", {"precision": "fp32"}, True),
     ("+ bf16 generator", {"precision": "bf16"}, True),
 )
+
+
+def merge_rows(args) -> dict:
+    """Summary and targets of the rows of one or more ``--rows`` files."""
+    rows = [json.loads(line) for p in args.merge for line in Path(p).read_text().splitlines() if line.strip()]
+    lights = [s.strip() for s in args.lights.split(",") if s.strip()]
+    novel = [L for L in lights if L != "point"]
+    methods = sorted({r["method"] for r in rows})
+    summary = aggregate(rows, lights, novel)
+    return {"settings": {"merged": args.merge, "lights": lights, "novel_lights": novel, "methods": methods},
+            "summary": summary, "targets": {m: targets(summary, m) for m in ("gan", "gan-refine") if m in methods},
+            "rows": rows}
 
 
 def run_timing(args) -> dict:
@@ -308,6 +321,9 @@ def main(argv=None) -> int:
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or <class>/G_ema.safetensors "
                                                           "(default: the shipped weights)")
     ap.add_argument("--out", default=None, help="also write every capture folder here")
+    ap.add_argument("--rows", default=None, help="append every finished capture's row (JSON lines) to this file")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="ROWS",
+                    help="summarise --rows files of earlier (e.g. parallel) runs instead of capturing")
     ap.add_argument("--timing", action="store_true", help="measure s/step at 256^2, Mitsuba vs built-in")
     ap.add_argument("--timing-steps", type=int, default=8)
     ap.add_argument("--timing-renderers", default="mitsuba,builtin", help="renderers timed by --timing")
@@ -316,7 +332,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    result = run_timing(args) if args.timing else run_bench(args)
+    result = run_timing(args) if args.timing else merge_rows(args) if args.merge else run_bench(args)
     if args.json:
         print(json.dumps(result, indent=1))
     else:

@@ -8,14 +8,25 @@ Variables (GAN method, ``method="gan"``):
   neutral material: albedo 0.5, roughness 0.5 — metal: roughness 0.3, metallic 0.9 — and a flat normal);
 * every noise map of the generator (N(0, 1) initialisation);
 * ``log(height_scale)``: the height-to-normal intensity, initialised at the class value;
-* ``log(light_scale)``: the flash intensity multiplier, initialised at 1.
+* ``log(light_scale)``: the flash intensity multiplier, initialised at 1;
+* the camera's smooth exposure field (:class:`~tilegen_mi.capture.params.CameraField`: a low-order
+  polynomial in log gain, fixed in the photo's frame), which takes the vignetting and the flash falloff
+  that the co-located point light does not model.
 
-The per-pixel baseline (``method="pixel"``) optimises sigmoid logits of every map instead (flat grey start),
-with the same two scales and the same loss.
+The per-pixel methods optimise sigmoid logits of every map instead (flat grey start), with the same scales
+and field: ``pixel`` (the fair baseline) with a pixel-aligned L1 loss on the full-resolution render and no
+translations, ``pixel-style`` with the GAN method's loss and translations.
 
-Loss: :class:`~tilegen_mi.capture.losses.CaptureLoss` on ``tonemap(render)``. On odd steps the maps are
-rolled by a random circular translation before rendering (the target is not moved); even steps and the
-final pass are unshifted. One Adam (lr 0.02, 500 steps by default) over all variables.
+Loss (GAN, ``pixel-style``): :class:`~tilegen_mi.capture.losses.CaptureLoss` on ``tonemap(render * field)``
+plus ``band_weight`` times the albedo's lowest-frequency amplitude (:func:`tilegen_mi.tiling.band_amplitudes`).
+On every step the maps are rolled by a random circular translation before rendering (the photo and the
+field are not moved), so the loss sees every part of the material, its wrap-around border included, and
+cannot explain image-fixed light by the material; the final pass is unshifted. One Adam (lr 0.02, 500
+steps by default) over all variables.
+
+Refinement (``refine > 0``, GAN method): the final GAN maps become per-pixel logits, optimised with the
+same loss plus ``refine_weight`` times their mean absolute difference from the GAN maps (the prior keeps
+them plausible, the photo adds detail). Per-pixel maps on the torus tile exactly by construction.
 
 Larger output: the material is ``M x M`` with ``M = k * N`` (``N`` = capture resolution; a pattern k times
 larger than the photo, or ``scale=k`` for unconditional classes). Every loss evaluation renders an
