@@ -19,7 +19,9 @@ alignment (the GAN method matches style, not pixels), each rendered by its own m
 * ``map_mean`` / ``map_std``: absolute error of each map's mean and spread (albedo, roughness, metallic);
 * ``leakage``: correlation of the recovered albedo luminance with the flash falloff (0 = nothing baked in;
   the ground truth's own value is reported as ``leakage_truth``);
-* ``seam``: the largest wrap-around seam ratio over the captured maps (about 1 = seamless);
+* ``seam``: the largest wrap-around seam ratio over the captured maps (about 1 = seamless). The patterns of
+  the conditional classes are crops of a larger periodic pattern, not tileable themselves
+  (``pattern_seam``), and a conditional generator follows its pattern across the border;
 * ``band``: :func:`tilegen_mi.tiling.boundary_band` of the captured albedo (lowest-frequency amplitude / mean).
 
 ``--timing`` instead measures seconds per step at 256^2 (tile generator + pattern) for every method and
@@ -189,6 +191,7 @@ def run_bench(args) -> dict:
     from tilegen_mi.capture import CaptureOptions, capture, class_generator
     from tilegen_mi.capture.target import photo_like_target
     from tilegen_mi.render import get_renderer
+    from tilegen_mi.tiling import seam_ratio
 
     classes = [c.strip() for c in args.classes.split(",") if c.strip()]
     seeds = parse_seeds(args.seeds)
@@ -226,6 +229,7 @@ def run_bench(args) -> dict:
             row = {"class": cls, "seed": seed, "method": label, "seconds": time.perf_counter() - t0,
                    "final": res.final, "height_scale": res.height_scale, "light_scale": res.light_scale,
                    "truth_bsdf": bsdf_values, "falloff_offset": falloff, "jpeg_quality": quality,
+                   "pattern_seam": None if tgt.pattern is None else seam_ratio(tgt.pattern),
                    "events": res.events, **compare(res.material, tgt.material, renderers, n, truth_r)}
             rows.append(row)
             if args.rows:  # one JSON line per finished capture, so that partial runs can be merged
