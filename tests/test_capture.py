@@ -335,7 +335,14 @@ def test_camera_field_is_smooth_and_starts_at_one():
     with torch.no_grad():
         f.coef[f.terms.index((2, 0))] = -0.3  # x^2: darker left and right edges
         g = f()
-    assert float(g[0, 0, 16, 0]) == pytest.approx(math.exp(-0.3), rel=1e-5) and float(g[0, 0, 16, 16]) > 0.99
+    assert float(g[0, 0, 16, 0]) == pytest.approx(math.exp(0.7 * math.tanh(-0.3 / 0.7)), rel=1e-5)
+    assert float(g[0, 0, 16, 16]) > 0.99
+    free = CameraField(32, 2, limit=None)
+    with torch.no_grad():
+        free.coef[free.terms.index((2, 0))] = -3.0
+        assert float(free()[0, 0, 16, 0]) == pytest.approx(math.exp(-3.0), rel=1e-5)
+        f.coef[f.terms.index((2, 0))] = -3.0
+        assert float(f()[0, 0, 16, 0]) > math.exp(-0.7)  # the soft limit: gains stay within about 0.5-2
     assert CameraField(32, 0).tensors() == [] and torch.equal(CameraField(32, 0)(), torch.ones(1, 1, 32, 32))
 
 

@@ -272,7 +272,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     h0 = options.height_scale or initial_height_scale(cls, m, G)
     log_h = torch.tensor(math.log(h0), requires_grad=options.optimize_scales)
     log_l = torch.tensor(math.log(options.light_scale), requires_grad=options.optimize_scales)
-    field = CameraField(n, options.camera_field)
+    field = CameraField(n, options.camera_field, options.camera_field_limit)
     t_setup = time.perf_counter()
 
     if G is not None:

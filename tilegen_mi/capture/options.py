@@ -62,6 +62,7 @@ class CaptureOptions:
         threads: torch CPU threads for the capture (``None``: leave torch's setting).
         camera_field: degree of the camera's smooth log-gain field (vignetting, flash falloff) estimated
             with the material (:class:`~tilegen_mi.capture.params.CameraField`; 0 = none).
+        camera_field_limit: soft bound of the field's log gain (0.7: gains within 0.5-2).
         band_weight: weight of the penalty on the albedo's lowest spatial frequency (one period per tile;
             :func:`tilegen_mi.tiling.band_amplitudes`), which is what light baked into a periodic albedo
             looks like. Style-loss methods only.
@@ -95,10 +96,11 @@ class CaptureOptions:
     precision: str = "bf16"
     threads: Optional[int] = None
     camera_field: int = 2
+    camera_field_limit: float = 0.7
     band_weight: float = 0.1
     refine: int = 0
-    refine_lr: float = 0.01
-    refine_weight: float = 1.0
+    refine_lr: float = 0.03
+    refine_weight: float = 0.1
 
     def validate(self) -> "CaptureOptions":
         """Check every field; returns ``self``.
@@ -136,6 +138,8 @@ class CaptureOptions:
             raise InputError(f"threads must be >= 1, got {self.threads}")
         if not 0 <= self.camera_field <= 4:
             raise InputError(f"camera_field must be a degree from 0 to 4, got {self.camera_field}")
+        if not self.camera_field_limit > 0:
+            raise InputError(f"camera_field_limit must be positive, got {self.camera_field_limit}")
         for name in ("band_weight", "refine_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):

@@ -117,13 +117,20 @@ class CameraField:
     under it, so an image-fixed brightness change cannot be explained by the material (which moves) and
     ends up here instead of in the albedo.
 
+    The log gain is soft-limited to ``±limit`` (``limit * tanh(poly / limit)``): vignetting and flash
+    falloff stay within about a factor 2 across a photo, while an unlimited quadratic would also fit the
+    specular highlight of a glossy sample (a highlight is nearly a Gaussian, i.e. quadratic in log) and
+    take it away from the roughness.
+
     Args:
         res: render side N.
         degree: highest total degree (0 = no field: :meth:`__call__` returns 1).
+        limit: bound of the log gain (None = unlimited).
     """
 
-    def __init__(self, res: int, degree: int = 2):
+    def __init__(self, res: int, degree: int = 2, limit: float | None = 0.7):
         self.degree = int(degree)
+        self.limit = None if limit is None else float(limit)
         t = torch.linspace(-1.0, 1.0, int(res))
         yy, xx = torch.meshgrid(t, t, indexing="ij")
         terms = [(i, d - i) for d in range(1, self.degree + 1) for i in range(d + 1)]
@@ -138,7 +145,10 @@ class CameraField:
         """(1, 1, N, N) gain (1 everywhere for degree 0)."""
         if not self.terms:
             return torch.ones(1, 1, *self.basis.shape[-2:])
-        return torch.exp(torch.einsum("k,khw->hw", self.coef, self.basis))[None, None]
+        lg = torch.einsum("k,khw->hw", self.coef, self.basis)
+        if self.limit is not None:
+            lg = self.limit * torch.tanh(lg / self.limit)
+        return torch.exp(lg)[None, None]
 
     def record(self) -> dict:
         """``{"x^i y^j": coefficient}`` and the field's min/max gain, for ``run.json``."""
