@@ -184,6 +184,12 @@ def targets(summary: dict, default: str, baseline: str = "pixel") -> dict:
     r = avg(default, lambda a: a["map_mean"]["roughness"])
     out["roughness_mean_error"] = {"default": r, "target": 0.08, "met": r <= 0.08,
                                    "baseline": avg(baseline, lambda a: a["map_mean"]["roughness"])}
+    # the same ratios per class: a mean over classes can hide a class where the default loses
+    out["per_class"] = {c: {"style_novel": d[default]["style_novel"] / d[baseline]["style_novel"],
+                            "abs_leakage": d[default]["abs_leakage"] / max(d[baseline]["abs_leakage"], 1e-12),
+                            "photo": d[default]["photo"] / d[baseline]["photo"],
+                            "roughness_mean_error": d[default]["map_mean"]["roughness"]}
+                        for c, d in summary.items()}
     return out
 
 
