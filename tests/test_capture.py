@@ -385,3 +385,16 @@ def test_progress_lines_when_stderr_is_not_a_terminal(stone_G, stone_target, cap
     assert len(lines) == 3 and "step 3/3" in lines[-1] and "s/step" in lines[-1] and "ETA" in lines[-1]
     assert "style" in lines[-1] and "l1" in lines[-1]
     assert len(res.history) == 3 and all("seconds" in h for h in res.history)
+
+
+def test_loss_plot_of_the_fair_baseline_without_style_term(tmp_path):
+    from PIL import Image
+
+    from tilegen_mi.capture.report import plot_losses
+
+    hist = [{"step": i, "total": 0.1 / (i + 1), "style": 0.0, "l1": 0.1 / (i + 1), "shifted": False} for i in range(20)]
+    import numpy as np
+
+    im = np.asarray(Image.open(plot_losses(hist, tmp_path / "loss.png")).convert("RGB"))
+    # curves are drawn (the all-zero style term is left out instead of emptying the plot)
+    assert int((im != 255).any(-1).sum()) > 2000

@@ -78,6 +78,8 @@ def plot_losses(history: Sequence[dict], path: str | os.PathLike, width: int = 7
     font = ImageFont.load_default()
     left, right, top, bottom = 64, 16, 28, 44
     pw, ph = width - left - right, height - top - bottom
+    # a term that is zero on every step (the fair pixel baseline has no style term) is not drawn
+    series = tuple(t for t in series if any(r.get(t[0], 0) > 0 for r in history)) or series[:1]
     recs = [r for r in history if all(math.isfinite(r.get(k, float("nan"))) and r.get(k, 0) > 0 for k, _, _ in series)]
     d.text((left, 6), "capture loss (log scale); grey: all steps incl. shifted", fill=(60, 60, 60), font=font)
     if not recs:
