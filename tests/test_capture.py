@@ -209,7 +209,7 @@ def test_cli_capture_end_to_end(files, tmp_path, capsys):
     out = tmp_path / "cap"
     rc = main(["capture", str(files / "wide.png"), "--class", "stone", "--generator", str(files / "stone.safetensors"),
                "--size", str(SIZE), "--steps", "3", "--renderer", "builtin", "--init", "random", "--out", str(out),
-               "--l1-weight", "0.25", "--fixed-scales"])
+               "--l1-weight", "0.25", "--fixed-scales", "--threads", "1"])
     assert rc == 0
     err = capsys.readouterr().err
     assert "not square" in err

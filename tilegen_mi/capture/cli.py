@@ -129,8 +129,6 @@ def run(args) -> int:
 
     from ..util import check_output_dir, check_threads  # output and thread checks before any work
     check_output_dir(args.out, "--out", marker="run.json", kind="capture output"), check_threads(args.threads)
-    if args.threads:
-        torch.set_num_threads(int(args.threads))
     options = options_from_args(args)
     from .multi import run_multi, wants_multi
 
