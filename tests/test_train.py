@@ -133,8 +133,8 @@ def test_resolve_options(tmp_path):
     o = T.resolve_options(ns(procedural=True, res=32, batch=4))
     assert o.conditional is False and o.start_res == 4 and o.out_channels == 5
     assert o.r1_gamma == pytest.approx(0.0002 * 32 ** 2 / 4)
-    with pytest.raises(FileNotFoundError, match="options.json"):
-        T.resolve_options(ns(resume=True))
+    with pytest.raises(FileNotFoundError, match="options.json"):  # no run and no compact state to seed it from
+        T.resolve_options(ns(resume=True, from_state=str(tmp_path / "no_state.safetensors")))
     (tmp_path / "r").mkdir()
     (tmp_path / "r" / "options.json").write_text(json.dumps(dict(o.to_json(), kimg=1.0)))
     r = T.resolve_options(ns(resume=True, kimg=5.0, res=128))
@@ -324,3 +324,22 @@ def test_resume_without_a_run_uses_the_named_state(tmp_path):
     assert o.from_state == str(path) and o.material_class == "stone" and o.res == _opts("stone").res
     with pytest.raises(FileNotFoundError, match="no compact state"):
         __import__("tilegen_mi.training.options", fromlist=["x"]).resolve_options(argparse.Namespace(**{**vars(args), "from_state": str(tmp_path / "none")}))
+
+
+@pytest.mark.parametrize("cls", ["tile", "leather", "stone", "metal"])
+def test_committed_state_is_compact_finite_and_resumable(cls):
+    """The state committed for a fresh machine: compact (<= 15 MB), finite, of its class, and its options
+    rebuild the models it holds."""
+    from tilegen_mi.training.state import committed_state_path, load_state_file, non_finite
+    from tilegen_mi.training.trainer import build_models
+
+    path = committed_state_path(cls)
+    if not path.is_file():
+        pytest.skip(f"no committed state for {cls}")
+    assert path.stat().st_size <= 15 * 2 ** 20
+    t, meta = load_state_file(path)
+    assert meta["material_class"] == cls and not non_finite(t)
+    opts = T.TrainingOptions.from_json(meta["options"])
+    G, D = build_models(opts, opts.height_scale)
+    G.load_state_dict({k[2:]: v for k, v in t.items() if k.startswith("G.")})
+    D.load_state_dict({k[2:]: v for k, v in t.items() if k.startswith("D.")})

@@ -216,7 +216,8 @@ def resolve_options(args) -> TrainingOptions:
     out = Path(args.out)
     given = {k: getattr(args, k, None) for k in COMMAND_LINE}
     given = {k: v for k, v in given.items() if v is not None}
-    if args.resume and not (out / "options.json").is_file():
+    fresh = not any((out / n).exists() for n in ("options.json", "checkpoint.safetensors", "checkpoint_prev.safetensors"))
+    if args.resume and fresh:  # a new machine: no run here yet, continue from a compact state
         opts = _options_from_state(args, out)
     elif args.resume:
         opts = load_options(out)
