@@ -263,3 +263,15 @@ def test_generate_name_is_not_a_folder_and_procedural_pattern_at_size(tmp_path, 
     p = procedural_pattern("tile", 0, 128)
     assert p.shape == (1, 1, 128, 128)
     assert not torch.equal(p, p[..., :64, :64].repeat(1, 1, 2, 2))  # one layout, not a 64-px pattern repeated
+
+
+def test_edit_falls_back_to_tiles_when_memory_is_short(stone_capture, tmp_path, monkeypatch, capsys):
+    """A material too large for memory is synthesised in tiles, with the same maps as one pass."""
+    from tilegen_mi.nets import tiled
+
+    assert main(["edit", str(stone_capture), "--size", "64", "--no-tiled", "--out", str(tmp_path / "one")]) == 0
+    monkeypatch.setattr(tiled, "choose_tile", lambda G, size, **kw: tiled.tile_quantum(G))
+    assert main(["edit", str(stone_capture), "--size", "64", "--no-tiled", "--out", str(tmp_path / "tiles")]) == 0
+    assert "px tiles" in capsys.readouterr().err
+    a, b = _maps(load_material(tmp_path / "one")), _maps(load_material(tmp_path / "tiles"))
+    assert a.shape == b.shape and float((a - b).abs().max()) <= 1e-5

@@ -192,7 +192,15 @@ def edit_maps(G, lat: dict, pattern: Optional[torch.Tensor] = None, size: Option
         if G.phase_aligned and phase is None:
             k = 0 if G.cfg.conditional else 1
             phase = G.pattern_phase(pattern, nz[k] if len(nz) > k else None)
-        x = G.synthesis(lat["ws"], pattern, nz, size=out_size, phase=phase)
+        from .nets.tiled import choose_tile, synthesize_tiled
+
+        side = max(out_size) if isinstance(out_size, (tuple, list)) else int(out_size)
+        tile = choose_tile(G, out_size)  # tiles only when the whole material would not fit in memory
+        if tile >= side:
+            x = G.synthesis(lat["ws"], pattern, nz, size=out_size, phase=phase)
+        else:
+            print(f"edit: synthesising the {side} px material in {tile} px tiles (same maps)", file=sys.stderr)
+            x = synthesize_tiled(G, lat["ws"], pattern, nz, size=out_size, tile=tile, phase=phase)
     return x, {"ws": lat["ws"], "noise": nz, "phase": phase, "pattern": pattern}
 
 
