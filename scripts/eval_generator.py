@@ -115,11 +115,12 @@ def shift_errors(G, pats: torch.Tensor, seed: int) -> dict:
             "l_shift_stride_maxabs": float(f"{max(errs_s):.3g}")}
 
 
-def heldout_items(cls: str, res: int, n: int, base: int = HELD_OUT):
-    """n held-out procedural items (maps (n, C, R, R), pattern (n, 1, R, R) or None); no augmentation."""
+def heldout_items(cls: str, res: int, n: int, base: int = HELD_OUT, feature_scale: float = 1.0):
+    """n held-out procedural items (maps (n, C, R, R), pattern (n, 1, R, R) or None); no augmentation.
+    ``feature_scale`` as in :func:`tilegen_mi.data.sample_material` (no per-item jitter)."""
     maps, pats = [], []
     for i in range(n):
-        m, p = sample_material(cls, item_seed(base, i), res=res)
+        m, p = sample_material(cls, item_seed(base, i), res=res, feature_scale=feature_scale)
         maps.append(m.stack_channels())
         if p is not None:
             pats.append(p.float())
@@ -247,20 +248,29 @@ def real_tile_patterns(res: int):
     return out
 
 
-def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0) -> dict:
+def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0,
+             res: int | None = None, capture_scale: bool = False, kid_only: bool = False) -> dict:
+    """Metrics of one model. ``res``: evaluation resolution (default the model's training resolution; the
+    generators are fully convolutional). ``capture_scale``: held-out data drawn at the class's capture-scale
+    feature size for ``res`` (:meth:`tilegen_mi.classes.MaterialClass.feature_scale_at`), the scale that
+    matches real photos at the 256 px capture resolution; otherwise at feature scale 1. ``kid_only``: only
+    the KID numbers (the cheap curve a training pilot needs)."""
+    from tilegen_mi.classes import get_class
+
     t0 = time.time()
     G, meta = load_generator(model or name)
     cfg = G.cfg
     cls = cfg.material_class or name
-    res = cfg.res
+    res = int(res or cfg.res)
+    fs = get_class(cls).feature_scale_at(res) if capture_scale else 1.0
     hs = float(cfg.height_scale)
     ch = {"albedo": slice(0, 3), "height": 3, "roughness": 4}
     result = {"class": cls, "model": meta.get("path"), "kimg": meta.get("kimg"), "res": res,
-              "conditional": cfg.conditional}
+              "train_res": cfg.res, "feature_scale": fs, "conditional": cfg.conditional}
 
     # held-out reference data
-    ref_maps, ref_pats = heldout_items(cls, res, n_kid, HELD_OUT)
-    floor_maps, _ = heldout_items(cls, res, n_kid, HELD_OUT + 1)
+    ref_maps, ref_pats = heldout_items(cls, res, n_kid, HELD_OUT, fs)
+    floor_maps, _ = heldout_items(cls, res, n_kid, HELD_OUT + 1, fs)
 
     # generated set for KID (one z per held-out pattern, or n_kid unconditional samples)
     gen = []
@@ -268,7 +278,7 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         pat = ref_pats[i:i + 32] if cfg.conditional else None
         b = pat.shape[0] if pat is not None else min(32, n_kid - i)
         if pat is None:
-            xs = [gen_maps(G, seed * 100000 + i + j)[0] for j in range(b)]
+            xs = [gen_maps(G, seed * 100000 + i + j, size=res)[0] for j in range(b)]
             gen.append(torch.cat(xs))
         else:
             gen.append(gen_maps(G, seed * 100000 + i, pat)[0])
@@ -277,6 +287,9 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         fr, fg, ff = standardise(fn(ref_maps), fn(gen), fn(floor_maps))
         result[f"kid_{fname}"] = round(kid(fg, fr), 5)
         result[f"kid_{fname}_floor"] = round(kid(ff, fr), 5)
+    if kid_only:
+        result["eval_seconds"] = round(time.time() - t0, 1)
+        return result
 
     if cfg.conditional:
         pats = ref_pats[:n_pat]
@@ -389,6 +402,10 @@ def main(argv=None) -> int:
     ap.add_argument("--save-big", help="write the 1024² tile material folder here")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--res", type=int, help="evaluation resolution (default: each model's training resolution)")
+    ap.add_argument("--capture-scale", action="store_true",
+                    help="held-out data at the class's capture-scale feature size for --res (default scale 1)")
+    ap.add_argument("--kid-only", action="store_true", help="only the KID numbers")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     from tilegen_mi.util import weights_dir
@@ -402,7 +419,8 @@ def main(argv=None) -> int:
         ap.error("--model needs exactly one --class")
     results = {}
     for c in classes:
-        r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big)
+        r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big, res=args.res,
+                     capture_scale=args.capture_scale, kid_only=args.kid_only)
         big = r.pop("_big_maps", None)
         if big is not None and args.save_big:
             from tilegen_mi.maps.io import save_material

@@ -8,7 +8,7 @@ PKG = Path(__file__).resolve().parents[1] / "tilegen_mi"
 
 #: top-level module or subpackage -> layer; a module may import only from its own layer or below.
 LAYERS = {
-    "errors": 0, "classes": 0, "periodic": 0, "tiling": 0, "util": 0, "_llvm": 0, "backend": 0,
+    "errors": 0, "system": 0, "classes": 0, "periodic": 0, "tiling": 0, "util": 0, "_llvm": 0, "backend": 0,
     "maps": 1,
     "render": 2, "nets": 2,
     "features": 3, "sheets": 3,

@@ -18,6 +18,7 @@ import sys
 
 from .capture.options import METHODS, RENDERERS, CaptureOptions
 from .classes import CLASSES
+from .system.cpu import PRECISIONS
 
 #: What the demo changes from :class:`~tilegen_mi.capture.options.CaptureOptions` (small and quick).
 DEMO_OPTIONS = {"steps": 200, "size": 128, "seed": 7}
@@ -39,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     p.add_argument("--generator", default=None, help="generator file (default: the shipped model of --class)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--precision", choices=PRECISIONS, default=d.precision,
+                   help=f"generator arithmetic in the loop (default {d.precision}: bf16 only where native and "
+                        f"measured faster; see `tilegen doctor`)")
 
 
 def run(args) -> int:
@@ -57,7 +61,7 @@ def run(args) -> int:
     if args.threads:
         torch.set_num_threads(int(args.threads))
     opts = CaptureOptions(method=args.method, steps=args.steps, size=args.size, renderer=args.renderer,
-                          seed=args.seed).validate()
+                          seed=args.seed, precision=args.precision).validate()
     out = Path(os.path.abspath(args.out))
     guard_out(out)
     G = None
@@ -90,6 +94,7 @@ def run(args) -> int:
                   extra=summary, extra_materials={"ground_truth": tgt.material},
                   extra_images={"truth_render.png": gt_img})
     d = summary["demo"]
+    print(f"demo: precision {res.precision['precision']} ({res.precision['reason']})", file=sys.stderr)
     print(f"demo: done in {res.timings['total']:.0f} s ({res.timings['per_step']:.2f} s/step). Style distance "
           f"of the capture's render to the truth's render {d['style_distance_capture_vs_truth']:.4g} (the noisy "
           f"photo itself: {d['style_distance_photo_vs_truth']:.4g}); mean colour error {d['mean_colour_error']:.3f}; "

@@ -246,6 +246,30 @@ def run_kernel(timeout: float = 180.0, code: str = KERNEL_CODE, variant: str | N
     return res
 
 
+def cpu_report(checks: list) -> dict:
+    """The CPU kind and what ``--precision auto`` picks on it, and why (the GPU's choice too when torch has one)."""
+    from .system.cpu import cpu_info, resolve_precision
+
+    info = cpu_info()
+    rep = info.to_json()
+    try:
+        choice = resolve_precision("auto")
+        rep["precision_auto"] = choice.to_json()
+        _check(checks, "precision", True, f"--precision auto uses {choice.precision} on this CPU: {choice.reason}")
+    except Exception as e:  # measuring must not break doctor
+        rep["precision_auto"] = {"error": str(e)}
+        _check(checks, "precision", False, f"could not resolve --precision auto ({e})",
+               "pass --precision fp32 explicitly", level="warning")
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            rep["precision_auto_cuda"] = resolve_precision("auto", device="cuda").to_json()
+    except Exception:
+        pass
+    return rep
+
+
 def collect(kernel: bool = True, timeout: float = 180.0) -> dict:
     """Gather every check; ``report["ok"]`` is False when anything required is broken."""
     checks: list = []
@@ -260,6 +284,7 @@ def collect(kernel: bool = True, timeout: float = 180.0) -> dict:
     except Exception as e:  # reported by the package check already
         report["torch"] = {"error": str(e)}
     report["cpu_count"] = os.cpu_count()
+    report["cpu"] = cpu_report(checks)
     from .backend import default_variant
 
     report["variant_expected"] = default_variant()
@@ -308,6 +333,12 @@ def format_report(rep: dict) -> str:
     ll = rep["llvm"]
     lines.append(f"LLVM:     {'LLVM %s  %s  (%s)' % (ll['version'], ll['path'], ll['source']) if ll['ok'] else 'none usable'}")
     lines.append(f"variant:  {rep['variant']}")
+    cpu = rep.get("cpu", {})
+    if cpu:
+        lines.append(f"CPU:      {cpu.get('kind')}")
+        pa = cpu.get("precision_auto", {})
+        if "precision" in pa:
+            lines.append(f"precision: auto -> {pa['precision']} ({pa['reason']})")
     dj = rep.get("drjit", {})
     if "thread_count" in dj:
         lines.append(f"threads:  Dr.Jit {dj['thread_count']}, torch {rep['torch'].get('threads')}, "

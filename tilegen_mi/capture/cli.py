@@ -19,7 +19,7 @@ import sys
 from ..classes import CLASSES
 from ..errors import InputFileNotFound
 from .options import CLASS_INIT, INITS, METHODS, RENDERERS, CaptureOptions
-from .params import PRECISIONS
+from ..system.cpu import PRECISIONS
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
@@ -87,7 +87,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--refine-weight", type=float, default=d.refine_weight,
                    help=f"weight of the pull toward the GAN maps during --refine (default {d.refine_weight})")
     p.add_argument("--precision", choices=PRECISIONS, default=d.precision,
-                   help=f"generator forward pass in the loop (default {d.precision}; final maps are float32)")
+                   help=f"generator forward pass in the loop: auto picks bf16 only on a CPU with native bf16 "
+                        f"(AMX-BF16/AVX512-BF16) where it is measured faster, else fp32 (default {d.precision}; "
+                        f"final maps are always float32; `tilegen doctor` shows the choice)")
     p.add_argument("--camera-field", type=int, default=d.camera_field, metavar="DEGREE",
                    help=f"degree of the smooth exposure field (vignetting, flash falloff) fitted with the "
                         f"material, 0 = none (default {d.camera_field})")

@@ -62,6 +62,7 @@ from ..features import get_extractor, style_distance_to
 from ..maps.color import tonemap
 from ..maps.material import Material
 from ..maps.resample import resize
+from ..system.cpu import resolve_precision
 from .inputs import check_inputs
 from ..tiling import band_amplitudes, boundary_band
 from .losses import CaptureLoss, pixel_loss
@@ -262,6 +263,10 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     options = dataclasses.replace(options, init=init if options.method == "gan" else None)
     if options.threads:
         torch.set_num_threads(int(options.threads))
+    choice = resolve_precision(options.precision, threads=options.threads)
+    options = dataclasses.replace(options, precision=choice.precision)
+    if choice.notice:
+        events.append(choice.notice)
     G = None
     if options.method == "gan":
         G = class_generator(cls) if generator is None else generator
@@ -408,7 +413,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
                "final": t_end - t_opt, "total": t_end - t_start}
     return CaptureResult(material=material, render=img.detach(), target=target, pattern=pattern,
                          history=history, final=final, timings=timings, options=options, latent=latent,
-                         events=events, generator=source)
+                         events=events, generator=source, precision=choice.to_json())
 
 
 class _Progress:

@@ -13,7 +13,7 @@ from ..errors import InputError
 from ..features import EXTRACTORS
 from ..maps.material import Material
 from .losses import L1_WEIGHT
-from .params import PRECISIONS
+from ..system.cpu import check_precision
 
 __all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT"]
 
@@ -57,8 +57,10 @@ class CaptureOptions:
         progress: show a progress bar (a terminal) or a progress line every ``progress_every`` seconds
             (stderr redirected to a file or a pipe).
         progress_every: seconds between progress lines when stderr is not a terminal.
-        precision: the generator's forward pass inside the optimisation: ``"bf16"`` (autocast; the final
-            maps are float32) or ``"fp32"``.
+        precision: the generator's forward pass inside the optimisation: ``"auto"`` (bf16 only where the
+            CPU has native bf16 and it is measured faster, see :func:`tilegen_mi.system.cpu.resolve_precision`),
+            ``"bf16"`` (autocast; the final maps are float32) or ``"fp32"``. The result's options hold the
+            precision actually used, ``CaptureResult.precision`` the choice and its reason.
         threads: torch CPU threads for the capture (``None``: leave torch's setting).
         camera_field: degree of the camera's smooth log-gain field (vignetting, flash falloff) estimated
             with the material (:class:`~tilegen_mi.capture.params.CameraField`; 0 = none).
@@ -93,7 +95,7 @@ class CaptureOptions:
     max_rollbacks: int = 3
     progress: bool = True
     progress_every: float = 5.0
-    precision: str = "bf16"
+    precision: str = "auto"
     threads: Optional[int] = None
     camera_field: int = 2
     camera_field_limit: float = 0.7
@@ -132,8 +134,7 @@ class CaptureOptions:
             raise InputError(f"l1_weight must be a finite number >= 0, got {self.l1_weight}")
         if self.embed_steps < 0:
             raise InputError(f"embed_steps must be >= 0, got {self.embed_steps}")
-        if self.precision not in PRECISIONS:
-            raise InputError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        check_precision(self.precision, "precision")
         if self.threads is not None and self.threads < 1:
             raise InputError(f"threads must be >= 1, got {self.threads}")
         if not 0 <= self.camera_field <= 4:
@@ -194,6 +195,7 @@ class CaptureResult:
     latent: Optional[dict] = None
     events: list = field(default_factory=list)
     generator: Optional[dict] = None
+    precision: Optional[dict] = None  # the resolved precision choice (requested, precision, reason, device)
 
     @property
     def light_scale(self) -> float:

@@ -178,6 +178,7 @@ def run_record(result, inputs: Optional[dict] = None, command: Optional[list] = 
         "seam_ratio": {k: round(seam_ratio(v), 4) for k, v in maps.items()},
         "events": result.events,
         "generator": result.generator,
+        "precision": result.precision,
         "history": [{k: (round(v, 6) if isinstance(v, float) else v) for k, v in r.items()} for r in result.history],
     }
     if extra:

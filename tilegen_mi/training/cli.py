@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from ..classes import CLASSES, CONDITIONAL_CLASSES
+from ..system.cpu import PRECISIONS
 from .options import default
 
 __all__ = ["add_arguments", "run"]
@@ -56,9 +57,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "resolution, scaled with --res; see docs/generator.md)")
     p.add_argument("--feature-scale-jitter", type=float,
                    help=f"procedural data: per-item feature scale jitter factor {_d('feature_scale_jitter')}")
-    p.add_argument("--precision", choices=("bf16", "fp32"),
-                   help=f"bf16: convolutions in bfloat16 under autocast (fp32 weights, R1 and demodulation; "
-                        f"AMX/AVX-512-BF16 CPUs and recent GPUs run it 1.5-2x faster); fp32 {_d('precision')}")
+    p.add_argument("--precision", choices=PRECISIONS,
+                   help=f"auto: bf16 only on hardware with native bf16 (AMX-BF16/AVX512-BF16 CPUs, recent GPUs) "
+                        f"where it is measured faster, else fp32; bf16: convolutions in bfloat16 under autocast "
+                        f"(fp32 weights, R1 and demodulation; emulated and ~10x slower on AVX2-only CPUs); "
+                        f"fp32 {_d('precision')}")
     p.add_argument("--threads", type=int, help=f"torch CPU threads {_d('threads')}")
     p.add_argument("--device", help=f"torch device: auto (CUDA when available, else CPU), cpu, cuda:0 "
                                     f"{_d('device')}")

@@ -43,7 +43,7 @@ def load_or_build_bank(opts: TrainingOptions, out: Path, rank: int = 0) -> MapBa
 def _stats_line(trainer: Trainer, acc: dict, n_since: int, seconds: float) -> dict:
     means = {k: round(sum(v) / len(v), 5) for k, v in acc.items()}
     return dict(it=trainer.it, kimg=round(trainer.nimg / 1000, 4), img_s=round(n_since / max(seconds, 1e-9), 3),
-                time=round(time.time(), 1), **means)
+                time=round(time.time(), 1), precision=trainer.precision.precision, **means)
 
 
 def snap_seconds(opts: TrainingOptions) -> float:

@@ -19,9 +19,8 @@ from typing import Optional
 
 from ..classes import get_class
 from ..errors import InputError, InputFileNotFound
+from ..system.cpu import PRECISIONS, check_precision  # arithmetic of a training step (re-exported)
 
-#: Arithmetic of a training step (see :class:`TrainingOptions.precision`).
-PRECISIONS = ("bf16", "fp32")
 
 __all__ = ["PRECISIONS", "TrainingOptions", "RESUME_OVERRIDABLE", "RESUME_RECIPE", "OPTION_NAMES", "COMMAND_LINE", "default",
            "resolve_options", "load_options"]
@@ -62,7 +61,8 @@ class TrainingOptions:
     feature_scale: Optional[float] = None  # procedural data: features this many times larger in pixels;
     #                                  None: the class value at this res (capture-scale features, see classes.py)
     feature_scale_jitter: float = 1.3  # procedural data: per-item scale feature_scale * jitter**u, u in [-1, 1]
-    precision: str = "bf16"          # bf16: autocast convolutions to bfloat16 (fp32 master weights, fp32 R1
+    precision: str = "auto"          # auto: bf16 only where native and measured faster (tilegen_mi.system.cpu);
+    #                                  bf16: autocast convolutions to bfloat16 (fp32 master weights, fp32 R1
     #                                  passes and demodulation); fp32: everything in float32
     # set when the run is created (from the class registry and the data source)
     material_class: Optional[str] = None
@@ -121,8 +121,7 @@ class TrainingOptions:
             raise InputError(f"--feature-scale must be in [0.1, 16], got {self.feature_scale!r}")
         if not self.feature_scale_jitter >= 1:
             raise InputError(f"--feature-scale-jitter must be >= 1 (1 = no jitter), got {self.feature_scale_jitter!r}")
-        if self.precision not in PRECISIONS:
-            raise InputError(f"--precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        check_precision(self.precision)
         if self.threads is None or self.threads < 1:
             raise InputError(f"--threads must be at least 1, got {self.threads!r}")
         if self.material_class is not None:
@@ -159,6 +158,10 @@ OPTION_NAMES = tuple(f.name for f in dataclasses.fields(TrainingOptions) if f.na
 COMMAND_LINE = OPTION_NAMES[:OPTION_NAMES.index("material_class")]
 # options that may be changed when resuming (schedule only; everything else comes from options.json)
 RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "device", "precision")
+#: options that describe the machine rather than the run: a resume that does not give them uses the default
+#: (``precision="auto"`` chooses again for the machine at hand, so a state trained in bf16 on an AMX CPU does
+#: not continue in emulated bf16 on an AVX2 one)
+RESUME_MACHINE = ("precision",)
 # loss weights may also be changed on resume; the run then follows the new recipe from that iteration on
 # (recorded in options.json under recipe_changes)
 RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight")
@@ -199,6 +202,8 @@ def _options_from_state(args, out: Path) -> TrainingOptions:
     for k in RESUME_OVERRIDABLE:
         if getattr(args, k, None) is not None:
             setattr(opts, k, getattr(args, k))
+        elif k in RESUME_MACHINE:
+            setattr(opts, k, default(k))
     opts.from_state = str(path)
     print(f"tilegen train: note: {out} has no run yet; seeding it from {path} ({meta['kimg']:.1f} kimg)",
           file=sys.stderr)
@@ -227,6 +232,8 @@ def resolve_options(args) -> TrainingOptions:
         for k in RESUME_OVERRIDABLE:
             if k in given:
                 setattr(opts, k, given[k])
+            elif k in RESUME_MACHINE:
+                setattr(opts, k, default(k))
         changes = {k: given[k] for k in RESUME_RECIPE if k in given and given[k] != getattr(opts, k)}
         if changes:
             for k, v in changes.items():

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..system.cpu import resolve_precision
 from ..classes import get_class
 from ..errors import InputError, TilegenError, TrainingDiverged
 from ..util import keep_copy
@@ -70,6 +71,9 @@ class Trainer:
         np.random.seed(opts.seed & 0xFFFFFFFF)
         random.seed(opts.seed)
         self.device = resolve_device(opts.device)
+        #: the precision this process trains in (``opts.precision`` may be "auto"; a resumed run re-resolves
+        #: it on the machine at hand), recorded in every checkpoint and stats line
+        self.precision = resolve_precision(opts.precision, device=str(self.device), threads=opts.threads)
         self.G, self.D = build_models(opts, hs)
         self.G.to(self.device)
         self.D.to(self.device)
@@ -91,9 +95,9 @@ class Trainer:
 
     # -- helpers ------------------------------------------------------------------------------
     def autocast(self, enabled: bool = True):
-        """The arithmetic context of a forward pass: bf16 autocast for ``precision="bf16"`` (convolutions and
-        matrix products in bfloat16, float32 master weights), else plain float32."""
-        on = enabled and self.opts.precision == "bf16"
+        """The arithmetic context of a forward pass: bf16 autocast when the resolved precision is bf16
+        (convolutions and matrix products in bfloat16, float32 master weights), else plain float32."""
+        on = enabled and self.precision.precision == "bf16"
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=on)
 
     def _noise(self, b):
@@ -226,7 +230,7 @@ class Trainer:
         meta = {"format": CHECKPOINT_FORMAT, "iteration": self.it, "nimg": self.nimg,
                 "kimg": self.nimg / 1000, "options": self.opts.to_json(), "G_config": self.G.cfg.to_dict(),
                 "D_config": self.D.cfg.to_dict(), "optG": mg, "optD": md, "rng": mr,
-                "material_class": self.opts.material_class}
+                "material_class": self.opts.material_class, "precision_used": self.precision.to_json()}
         return t, meta
 
     def save(self, out: Path):

@@ -1,0 +1,179 @@
+#!/usr/bin/env python
+"""Training pilot: quality per CPU-second of several generator configurations of one class.
+
+Each configuration trains in one ``tilegen train`` process at a time (``nice -n 10``, the given threads and
+precision), in segments of ``--segment`` wall minutes, until it has used ``--budget`` CPU-minutes (user +
+system time of the training processes, measured with ``wait4``; wall time on a shared machine says little).
+After every segment the EMA generator is kept as ``OUT/NAME.snapshots/cpu<seconds>.safetensors`` and its KID is
+measured (``scripts/eval_generator.py --kid-only``, held-out procedural data at the capture scale of
+``--eval-res``; the evaluation is not counted in the training budget). Configurations run one after another,
+never side by side; a configuration already in ``--out`` resumes where it stopped, so a killed pilot
+continues. Prints and writes ``OUT/pilot.json`` (every point of every curve) and ``OUT/pilot.png`` (KID
+against CPU-hours).
+
+Usage::
+
+    python scripts/pilot_train.py --class tile --out runs/pilot --budget 40 --json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: name -> (how it starts, creation options). "state": from the committed compact state of the class;
+#: "fresh": a new run. Creation options only apply to a fresh run (a resumed one keeps its own).
+CONFIGS = {
+    "state_cb1024_128": ("state", []),
+    "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
+    "cb2048_res64": ("fresh", ["--res", "64", "--channel-base", "2048", "--batch", "16"]),
+    "cb4096_res64": ("fresh", ["--res", "64", "--channel-base", "4096", "--batch", "16"]),
+    "cb1024_res128_b16_r32": ("fresh", ["--res", "128", "--channel-base", "1024", "--batch", "16",
+                                         "--r1-every", "32"]),
+}
+
+
+def tilegen() -> list[str]:
+    return [sys.executable, "-m", "tilegen_mi"]
+
+
+def run_segment(cmd: list[str], log: Path) -> tuple[int, float]:
+    """Run ``cmd`` (niced) and return (exit code, CPU seconds of the process tree)."""
+    with open(log, "a") as f:
+        p = subprocess.Popen(["nice", "-n", "10"] + cmd, stdout=f, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(p.pid, 0)
+    return os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime
+
+
+def kid_of(cls: str, model: Path, eval_res: int, n_kid: int, threads: int) -> dict:
+    out = subprocess.run(["nice", "-n", "10", sys.executable, str(ROOT / "scripts" / "eval_generator.py"),
+                          "--class", cls, "--model", str(model), "--res", str(eval_res), "--capture-scale",
+                          "--kid-only", "--n-kid", str(n_kid), "--threads", str(threads), "--json"],
+                         capture_output=True, text=True)
+    if out.returncode != 0:
+        return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}"}
+    return json.loads(out.stdout)[cls]
+
+
+def kimg_of(run: Path) -> float | None:
+    log = run / "stats.jsonl"
+    if not log.is_file():
+        return None
+    lines = [ln for ln in log.read_text().splitlines() if ln.strip()]
+    for ln in reversed(lines):
+        try:
+            d = json.loads(ln)
+        except json.JSONDecodeError:
+            continue
+        if "kimg" in d:
+            return float(d["kimg"])
+    return None
+
+
+def pilot_config(name: str, args, out: Path) -> list[dict]:
+    start, create = CONFIGS[name]
+    run = out / name
+    snaps = out / f"{name}.snapshots"  # beside the run folder: `tilegen train` wants its own folder
+    snaps.mkdir(parents=True, exist_ok=True)
+    curve_file = snaps / "curve.json"
+    curve = json.loads(curve_file.read_text()) if curve_file.is_file() else []
+    cpu = curve[-1]["cpu_seconds"] if curve else 0.0
+    budget = args.budget * 60
+    common = ["--threads", str(args.threads), "--precision", args.precision, "--minutes", str(args.segment),
+              "--snap-min", str(args.segment), "--kimg", "100000"]
+    while cpu < budget:
+        has_run = (run / "checkpoint.safetensors").is_file()
+        cmd = tilegen() + ["train", args.cls, "--procedural", "--out", str(run)] + common
+        if has_run or start == "state":
+            cmd.append("--resume")
+        else:
+            cmd += create
+        t0 = time.time()
+        code, used = run_segment(cmd, snaps / "train.log")
+        if code != 0:
+            raise SystemExit(f"{name}: training exited {code}; see {snaps / 'train.log'}")
+        cpu += used
+        snap = snaps / f"cpu{int(cpu):06d}.safetensors"
+        shutil.copy2(run / "G_ema.safetensors", snap)
+        for side in (run / "G_ema.json",):
+            if side.is_file():
+                shutil.copy2(side, snap.with_suffix(".json"))
+        k = kid_of(args.cls, snap, args.eval_res, args.n_kid, args.threads)
+        point = {"config": name, "cpu_seconds": round(cpu, 1), "cpu_hours": round(cpu / 3600, 4),
+                 "wall_seconds_segment": round(time.time() - t0, 1), "kimg": kimg_of(run),
+                 "kid_filterbank": k.get("kid_filterbank"), "kid_mapstats": k.get("kid_mapstats"),
+                 "kid_filterbank_floor": k.get("kid_filterbank_floor"),
+                 "kid_mapstats_floor": k.get("kid_mapstats_floor"), "snapshot": str(snap.relative_to(out))}
+        if "error" in k:
+            point["eval_error"] = k["error"]
+        curve.append(point)
+        curve_file.write_text(json.dumps(curve, indent=1))
+        print(json.dumps(point), flush=True)
+    return curve
+
+
+def plot(curves: dict, path: Path, cls: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key in zip(axes, ("kid_filterbank", "kid_mapstats")):
+        for name, pts in curves.items():
+            pts = [p for p in pts if p.get(key) is not None]
+            if pts:
+                ax.plot([p["cpu_hours"] for p in pts], [p[key] for p in pts], "o-", label=name)
+        floors = [p.get(key + "_floor") for pts in curves.values() for p in pts if p.get(key + "_floor") is not None]
+        if floors:
+            ax.axhline(sum(floors) / len(floors), color="grey", ls="--", label="procedural floor")
+        ax.set_xlabel("training CPU-hours")
+        ax.set_ylabel(key)
+        ax.set_yscale("log")
+        ax.set_title(f"{cls}: {key} (lower is better)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--class", dest="cls", default="tile")
+    ap.add_argument("--out", required=True, help="pilot folder (one run folder per configuration)")
+    ap.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, from {', '.join(CONFIGS)}")
+    ap.add_argument("--budget", type=float, default=40.0, help="training CPU-minutes per configuration")
+    ap.add_argument("--segment", type=float, default=5.0, help="wall minutes per training segment")
+    ap.add_argument("--precision", default="auto")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--eval-res", type=int, default=128)
+    ap.add_argument("--n-kid", type=int, default=128)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = [c for c in args.configs.split(",") if c]
+    unknown = [c for c in names if c not in CONFIGS]
+    if unknown:
+        print(f"unknown configuration {unknown[0]!r}: choose from {', '.join(CONFIGS)}", file=sys.stderr)
+        return 2
+    curves = {}
+    for name in names:
+        curves[name] = pilot_config(name, args, out)
+        (out / "pilot.json").write_text(json.dumps({"class": args.cls, "precision": args.precision,
+                                                     "threads": args.threads, "budget_cpu_minutes": args.budget,
+                                                     "curves": curves}, indent=1))
+        plot(curves, out / "pilot.png", args.cls)
+    if args.json:
+        print(json.dumps(curves, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
