@@ -46,7 +46,9 @@ from pathlib import Path
 
 import torch
 
-from tilegen_mi.util import parse_seeds, progress
+from tilegen_mi.checks import parse_seeds
+
+from tilegen_mi.progress import progress
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Method labels of the benchmark -> capture options.
@@ -194,7 +196,8 @@ def targets(summary: dict, default: str, baseline: str = "pixel") -> dict:
 
 
 def run_bench(args) -> dict:
-    from tilegen_mi.capture import CaptureOptions, capture, class_generator
+    from tilegen_mi.capture import CaptureOptions, capture
+    from tilegen_mi.nets import load_model
     from tilegen_mi.capture.target import photo_like_target
     from tilegen_mi.render import get_renderer
     from tilegen_mi.tiling import seam_ratio
@@ -225,7 +228,7 @@ def run_bench(args) -> dict:
             over = dict(METHOD_OPTIONS[label])
             method = over["method"]
             if method == "gan" and cls not in gens:
-                gens[cls] = class_generator(cls, args.generator_dir)
+                gens[cls] = load_model(cls, args.generator_dir)[0]
             opts = CaptureOptions(steps=args.steps, size=n, renderer=args.renderer, seed=seed, progress=False,
                                   refine=args.refine if label == "gan-refine" else 0, **over)
             t0 = time.perf_counter()
@@ -282,11 +285,12 @@ def merge_rows(args) -> dict:
 def run_timing(args) -> dict:
     """Seconds per capture step at 256^2 per method and renderer, with the speed levers added one by one
     (:data:`LEVERS`), all in one run (tile generator and pattern)."""
-    from tilegen_mi.capture import CaptureOptions, capture, class_generator
+    from tilegen_mi.capture import CaptureOptions, capture
+    from tilegen_mi.nets import load_model
     from tilegen_mi.capture.target import photo_like_target
     from tilegen_mi.features import get_extractor
 
-    G = class_generator("tile", args.generator_dir)
+    G = load_model("tile", args.generator_dir)[0]
     tgt = photo_like_target("tile", 900000, res=256)
     bank = get_extractor("filterbank")
     out = {"size": 256, "steps": args.timing_steps, "generator": G.source["path"],

@@ -29,7 +29,7 @@ from tilegen_mi.capture.views import View
 from tilegen_mi.data import sample_material
 from tilegen_mi.maps.color import tonemap
 from tilegen_mi.render.rectified import RectifiedMitsubaRenderer
-from tilegen_mi.validate import compare_images
+from tilegen_mi.capture.validate import compare_images
 
 I0 = 16 * math.pi
 #: (camera, light) of hand-held flash photos; the last one is held out.

@@ -37,9 +37,10 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     from tilegen_mi.render import MitsubaRenderer, render_flash
     from tilegen_mi.render.crosscheck import smooth_test_material
-    from tilegen_mi.util import progress, write_json
+    from tilegen_mi.progress import progress
+    from tilegen_mi.jsonio import write_json
 
-    from tilegen_mi.backend import mitsuba
+    from tilegen_mi.system.backend import mitsuba
 
     mitsuba()  # chooses a working libLLVM, then initialises Dr.Jit (import drjit only after this)
     import drjit as dr

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import torch
 
-from tilegen_mi.util import progress
+from tilegen_mi.progress import progress
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -88,8 +88,10 @@ def main(argv=None) -> int:
     if not man_path.is_file():
         print(f"photos not found at {args.photos}; nothing to capture", file=sys.stderr)
         return 0
-    from tilegen_mi.capture import CaptureOptions, capture, class_generator, load_inputs
-    from tilegen_mi.capture.report import contact_sheet, write_outputs
+    from tilegen_mi.capture import CaptureOptions, capture, load_inputs
+    from tilegen_mi.nets import load_model
+    from tilegen_mi.capture.report import write_outputs
+    from tilegen_mi.sheets import labelled_row
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
@@ -115,7 +117,7 @@ def main(argv=None) -> int:
     for e, pat in progress(todo, desc="real captures", disable=False):
         cls = e["class"]
         if cls not in gens:
-            gens[cls] = class_generator(cls, args.generator_dir)
+            gens[cls] = load_model(cls, args.generator_dir)[0]
         name = Path(e["photo"]).stem
         photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
                                            None if pat is None else args.photos / pat, size=args.size,
@@ -156,7 +158,7 @@ def main(argv=None) -> int:
                 imgs.insert(5, m.metallic)
                 labels.insert(5, "metallic")
             path = args.sheets / f"capture_{cls}_{name}.png"
-            contact_sheet([resize(i, 128) for i in imgs], labels, path, cell=128,
+            labelled_row([resize(i, 128) for i in imgs], labels, path, cell=128,
                           title=f"{cls} / {name}: style distance {res.final['style_distance']:.4g}, "
                                 f"{args.steps} steps at {args.size} px (photo not shown)")
             row["sheet"] = str(path)

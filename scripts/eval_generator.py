@@ -58,6 +58,7 @@ import torch.nn.functional as F
 
 from tilegen_mi.data import item_seed, sample_material
 from tilegen_mi.maps.color import tonemap
+from tilegen_mi.tiling import block_seam_ratios
 from tilegen_mi.nets import load_generator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -408,7 +409,7 @@ def main(argv=None) -> int:
     ap.add_argument("--kid-only", action="store_true", help="only the KID numbers")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    from tilegen_mi.util import weights_dir
+    from tilegen_mi.paths import weights_dir
 
     classes = args.classes or [c for c in ("tile", "leather", "stone", "metal")
                                if (weights_dir() / f"{c}.safetensors").is_file()]

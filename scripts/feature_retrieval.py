@@ -28,7 +28,7 @@ import torch
 
 from tilegen_mi import features as feat
 from tilegen_mi.maps.resample import center_crop, resize
-from tilegen_mi.util import progress
+from tilegen_mi.progress import progress
 
 ROOT = Path(__file__).resolve().parents[1]
 

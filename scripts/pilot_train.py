@@ -77,6 +77,24 @@ def kimg_of(run: Path) -> float | None:
     return None
 
 
+def _point(name: str, args, out: Path, snap: Path, cpu: float, wall, kimg) -> dict:
+    """One point of a configuration's curve: the KID of snapshot ``snap`` after ``cpu`` training CPU-seconds."""
+    if kimg is None:
+        try:
+            kimg = round(float(json.loads(snap.with_suffix(".json").read_text()).get("kimg")), 3)
+        except (OSError, ValueError, TypeError):
+            kimg = None
+    k = kid_of(args.cls, snap, args.eval_res, args.n_kid, args.threads)
+    point = {"config": name, "cpu_seconds": round(cpu, 1), "cpu_hours": round(cpu / 3600, 4),
+             "wall_seconds_segment": wall, "kimg": kimg,
+             "kid_filterbank": k.get("kid_filterbank"), "kid_mapstats": k.get("kid_mapstats"),
+             "kid_filterbank_floor": k.get("kid_filterbank_floor"),
+             "kid_mapstats_floor": k.get("kid_mapstats_floor"), "snapshot": str(snap.relative_to(out))}
+    if "error" in k:
+        point["eval_error"] = k["error"]
+    return point
+
+
 def pilot_config(name: str, args, out: Path) -> list[dict]:
     start, create = CONFIGS[name]
     run = out / name
@@ -85,6 +103,14 @@ def pilot_config(name: str, args, out: Path) -> list[dict]:
     curve_file = snaps / "curve.json"
     curve = json.loads(curve_file.read_text()) if curve_file.is_file() else []
     cpu = curve[-1]["cpu_seconds"] if curve else 0.0
+    # a snapshot kept by a segment whose evaluation was interrupted (the pilot was stopped): evaluate it now
+    for snap in sorted(snaps.glob("cpu*.safetensors")):
+        used = float(snap.stem[3:])
+        if used > cpu + 1 and not any(p["snapshot"] == str(snap.relative_to(out)) for p in curve):
+            curve.append(_point(name, args, out, snap, used, None, None))
+            curve_file.write_text(json.dumps(curve, indent=1))
+            print(json.dumps(curve[-1]), flush=True)
+            cpu = used
     budget = args.budget * 60
     common = ["--threads", str(args.threads), "--precision", args.precision, "--minutes", str(args.segment),
               "--snap-min", str(args.segment), "--kimg", "100000"]
@@ -105,17 +131,9 @@ def pilot_config(name: str, args, out: Path) -> list[dict]:
         for side in (run / "G_ema.json",):
             if side.is_file():
                 shutil.copy2(side, snap.with_suffix(".json"))
-        k = kid_of(args.cls, snap, args.eval_res, args.n_kid, args.threads)
-        point = {"config": name, "cpu_seconds": round(cpu, 1), "cpu_hours": round(cpu / 3600, 4),
-                 "wall_seconds_segment": round(time.time() - t0, 1), "kimg": kimg_of(run),
-                 "kid_filterbank": k.get("kid_filterbank"), "kid_mapstats": k.get("kid_mapstats"),
-                 "kid_filterbank_floor": k.get("kid_filterbank_floor"),
-                 "kid_mapstats_floor": k.get("kid_mapstats_floor"), "snapshot": str(snap.relative_to(out))}
-        if "error" in k:
-            point["eval_error"] = k["error"]
-        curve.append(point)
+        curve.append(_point(name, args, out, snap, cpu, round(time.time() - t0, 1), kimg_of(run)))
         curve_file.write_text(json.dumps(curve, indent=1))
-        print(json.dumps(point), flush=True)
+        print(json.dumps(curve[-1]), flush=True)
     return curve
 
 

@@ -150,7 +150,7 @@ def main(argv=None) -> int:
                  "photo_reference applies both to the photos themselves (leave-one-out)"),
     }
     if args.out:
-        from tilegen_mi.util import write_json
+        from tilegen_mi.jsonio import write_json
 
         write_json(args.out, result)
     if args.json:

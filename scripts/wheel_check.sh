@@ -57,7 +57,7 @@ cd "$RUN"  # outside the checkout: nothing may come from it
 unset TILEGEN_ROOT TILEGEN_WEIGHTS PYTHONPATH || true
 export DRJIT_CACHE_DIR="${DRJIT_CACHE_DIR:-$ROOT/.drjit_cache}"
 STEP="package location"
-"$VPY" -c "import tilegen_mi, sys; from tilegen_mi.util import scenes_dir; p = tilegen_mi.__file__; \
+"$VPY" -c "import tilegen_mi, sys; from tilegen_mi.paths import scenes_dir; p = tilegen_mi.__file__; \
 s = str(scenes_dir()); sys.exit(0 if '/site-packages/' in p and '/site-packages/' in s else f'imported {p}, scenes {s}')"
 step "tilegen doctor" "$TILEGEN" doctor
 step "tilegen generate stone" "$TILEGEN" generate stone --seeds 0 --size 64 --no-tiled --out gen
@@ -69,7 +69,7 @@ save_image('photo.png', photo_like_target('stone', 1, res=64).photo)"
 # --init random: the class default for stone (embed) adds a 300-step fit that this check does not need
 step "tilegen capture (mitsuba, 5 steps)" "$TILEGEN" capture photo.png --class stone --steps 5 --size 64 --spp 1 \
   --init random --threads 2 --export mitsuba --out cap
-for f in cap/material/material.json cap/latent.safetensors cap/tiled.png cap/export/material.xml; do
+for f in cap/material/material.json cap/latent.safetensors cap/tiled_2x2.png cap/export/material.xml; do
   [ -f "$f" ] || { STEP="capture output $f"; false; }
 done
 step "tilegen edit (2x size)" "$TILEGEN" edit cap --size 128 --no-tiled --out edit2x

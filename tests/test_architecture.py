@@ -8,13 +8,14 @@ PKG = Path(__file__).resolve().parents[1] / "tilegen_mi"
 
 #: top-level module or subpackage -> layer; a module may import only from its own layer or below.
 LAYERS = {
-    "errors": 0, "system": 0, "classes": 0, "periodic": 0, "tiling": 0, "util": 0, "_llvm": 0, "backend": 0,
+    "errors": 0, "system": 0, "classes": 0, "periodic": 0, "tiling": 0, "atomic": 0, "checks": 0, "jsonio": 0,
+    "output": 0, "paths": 0, "progress": 0,
     "maps": 1,
     "render": 2, "nets": 2,
     "features": 3, "sheets": 3,
     "data": 4,
-    "export": 5, "preflight": 5,
-    "capture": 6, "training": 6, "validate": 6,
+    "export": 5,
+    "capture": 6, "training": 6,
     "generate": 7, "edit": 7, "demo": 7, "doctor": 7, "cli": 7, "__main__": 7,
 }
 
@@ -96,6 +97,50 @@ def test_no_import_cycles():
     # a package __init__ re-exporting its own submodules is not a cycle of concepts
     cycles = [c for c in cycles if not all(x == c[0] or x.startswith(c[0] + ".") for x in c)]
     assert not cycles, cycles
+
+
+def _cycles(nodes, edges) -> list:
+    state, cycles = {}, []
+
+    def visit(v, stack):
+        state[v] = 1
+        stack.append(v)
+        for w in sorted(edges.get(v, ())):
+            if state.get(w) == 1:
+                cycles.append(stack[stack.index(w):] + [w])
+            elif w not in state:
+                visit(w, stack)
+        stack.pop()
+        state[v] = 2
+
+    for v in sorted(nodes):
+        if v not in state:
+            visit(v, [])
+    return cycles
+
+
+def test_no_package_cycles():
+    """Packages (and top-level modules) form an acyclic graph: a module of package A importing from package B
+    and one of B importing from A is a cycle even when no two modules import each other."""
+    mods, edges, _ = _graph()
+    pkg_edges = {}
+    for a, bs in edges.items():
+        for b in bs:
+            if _top(a) and _top(b) and _top(a) != _top(b):
+                pkg_edges.setdefault(_top(a), set()).add(_top(b))
+    cycles = _cycles({_top(m) for m in mods if _top(m)}, pkg_edges)
+    assert not cycles, cycles
+
+
+def test_package_cycle_check_catches_a_cycle():
+    assert _cycles({"capture", "validate"}, {"capture": {"validate"}, "validate": {"capture"}})
+    assert not _cycles({"capture", "maps"}, {"capture": {"maps"}})
+
+
+def test_library_modules_are_at_most_450_lines():
+    long = {str(f.relative_to(PKG)): n for f in PKG.rglob("*.py")
+            if (n := len(f.read_text().splitlines())) > 450}
+    assert not long, long
 
 
 def test_no_private_names_across_modules():

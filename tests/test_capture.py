@@ -10,7 +10,7 @@ from tilegen_mi.tiling import seam_ratio
 
 from tilegen_mi import capture as opt
 from tilegen_mi.capture.target import flash_falloff, highlight_leakage, photo_like_target
-from tilegen_mi.errors import CaptureDiverged
+from tilegen_mi.errors import CaptureDiverged, OutputError
 from tilegen_mi.maps.images import save_image
 from tilegen_mi.nets import GeneratorConfig, TileGenerator, save_generator
 
@@ -203,7 +203,7 @@ def test_load_inputs_checks(files):
     assert photo.shape == (1, 3, SIZE, SIZE) and info["cropped"] and "centred 32x32 crop" in notes[0]
 
 
-def test_cli_capture_end_to_end(files, tmp_path, capsys):
+def test_cli_capture_end_to_end(mi, files, tmp_path, capsys):
     from tilegen_mi.cli import main
 
     out = tmp_path / "cap"
@@ -213,7 +213,7 @@ def test_cli_capture_end_to_end(files, tmp_path, capsys):
     assert rc == 0
     err = capsys.readouterr().err
     assert "not square" in err
-    for f in ("target.png", "render.png", "tiled.png", "loss.png", "report.html", "run.json",
+    for f in ("target.png", "render.png", "tiled_2x2.png", "loss.png", "report.html", "run.json",
               "material/material.json", "material/albedo.png"):
         assert (out / f).is_file(), f
     rec = json.loads((out / "run.json").read_text())
@@ -223,7 +223,7 @@ def test_cli_capture_end_to_end(files, tmp_path, capsys):
     assert {"total", "style", "l1", "style_distance"} <= set(rec["final"])
     assert rec["versions"]["mitsuba"] and rec["timings"]["per_step"] > 0
     html = (out / "report.html").read_text()
-    assert 'src="tiled.png"' in html and 'src="material/albedo.png"' in html
+    assert 'src="tiled_2x2.png"' in html and 'src="material/albedo.png"' in html
     # missing pattern for a conditional class: a clear error, nothing written
     rc = main(["capture", str(files / "photo.png"), "--class", "tile", "--generator", str(files / "tile.safetensors"),
                "--size", str(SIZE), "--steps", "1", "--out", str(tmp_path / "nopat")])
@@ -292,7 +292,7 @@ def test_interrupted_capture_leaves_no_half_written_folder(files, tmp_path, monk
     # a non-empty folder that is not a capture output is never replaced
     (tmp_path / "precious").mkdir()
     (tmp_path / "precious" / "notes.txt").write_text("keep")
-    with pytest.raises(ValueError, match="refusing"):
+    with pytest.raises(OutputError, match="not a previous capture output"):
         report.write_outputs(res, tmp_path / "precious", tiled=False)
     assert (tmp_path / "precious" / "notes.txt").read_text() == "keep"
 

@@ -188,7 +188,7 @@ def test_scene_copy_works_anywhere_and_bad_scenes_are_named(mi, tmp_path, monkey
     from tilegen_mi.maps.material import Material
     from tilegen_mi.render import MitsubaRenderer
     from tilegen_mi.render.scenes import check_scene
-    from tilegen_mi.util import scenes_dir
+    from tilegen_mi.paths import scenes_dir
 
     mine = tmp_path / "elsewhere"
     mine.mkdir()
@@ -219,7 +219,7 @@ def test_render_cli_names_scene_and_light_errors(mi, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "flash.xml" in err and "bsdf lambert_ggx" in err and "lights/point.xml" in err
     xml = tmp_path / "nolight.xml"
-    from tilegen_mi.util import scenes_dir
+    from tilegen_mi.paths import scenes_dir
 
     xml.write_text((scenes_dir() / "flash.xml").read_text().replace('<default name="light" value="point"/>', "")
                    .replace("lights/$light.xml", "lights/point.xml"))
@@ -231,7 +231,7 @@ def test_render_cli_names_scene_and_light_errors(mi, tmp_path, capsys):
 
 def test_mitsuba_command_gets_the_scene_folder():
     from tilegen_mi.export.mitsuba_cli import command
-    from tilegen_mi.util import scenes_dir
+    from tilegen_mi.paths import scenes_dir
 
     cmd, _ = command(["x.xml"])
     assert cmd[cmd.index("-a") + 1] == str(scenes_dir()) and cmd[-1] == "x.xml"
@@ -267,10 +267,10 @@ def test_generate_name_is_not_a_folder_and_procedural_pattern_at_size(tmp_path, 
 
 def test_edit_falls_back_to_tiles_when_memory_is_short(stone_capture, tmp_path, monkeypatch, capsys):
     """A material too large for memory is synthesised in tiles, with the same maps as one pass."""
-    from tilegen_mi.nets import tiled
+    from tilegen_mi.nets import memory, tiled
 
     assert main(["edit", str(stone_capture), "--size", "64", "--no-tiled", "--out", str(tmp_path / "one")]) == 0
-    monkeypatch.setattr(tiled, "choose_tile", lambda G, size, **kw: tiled.tile_quantum(G))
+    monkeypatch.setattr(memory, "choose_tile", lambda G, size, **kw: tiled.tile_quantum(G))
     assert main(["edit", str(stone_capture), "--size", "64", "--no-tiled", "--out", str(tmp_path / "tiles")]) == 0
     assert "px tiles" in capsys.readouterr().err
     a, b = _maps(load_material(tmp_path / "one")), _maps(load_material(tmp_path / "tiles"))

@@ -182,7 +182,7 @@ def _standalone(args, tmp_path):
     assert r.returncode == 0, (r.stdout + r.stderr)[-2000:]
 
 
-def test_standalone_mitsuba_matches_tilegen_render(material_dir, exported, tmp_path):
+def test_standalone_mitsuba_matches_tilegen_render(mi, material_dir, exported, tmp_path):
     from tilegen_mi.cli import main
 
     ref = tmp_path / "tilegen_render.exr"
@@ -233,9 +233,9 @@ def test_bad_input_and_output(material_dir, tmp_path, capsys):
         export_material(material_dir, "gltf", tmp_path / "o4", tile=0)
     f = tmp_path / "file.txt"
     f.write_text("keep")
-    with pytest.raises(OutputError, match="is a file"):
+    with pytest.raises(OutputError, match="a file is in the way"):
         export_material(material_dir, "all", f)
-    with pytest.raises(OutputError, match="material folder itself"):
+    with pytest.raises(OutputError, match="input folder itself"):
         export_material(material_dir, "gltf", material_dir)
     assert f.read_text() == "keep"
     assert not any((tmp_path / f"o{i}").exists() for i in range(1, 5))

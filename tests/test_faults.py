@@ -155,7 +155,8 @@ def test_concurrent_writer_processes_stress(tmp_path):
 
 
 def test_stale_temp_of_a_killed_writer_is_cleaned(tmp_path):
-    from tilegen_mi.util import STALE_SECONDS, atomic_path, write_json
+    from tilegen_mi.atomic import STALE_SECONDS, atomic_path
+    from tilegen_mi.jsonio import write_json
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -176,7 +177,7 @@ def test_stale_temp_of_a_killed_writer_is_cleaned(tmp_path):
 
 
 def test_previous_copy_of_a_writer_killed_mid_swap_is_restored(tmp_path):
-    from tilegen_mi.util import STALE_SECONDS, atomic_path
+    from tilegen_mi.atomic import STALE_SECONDS, atomic_path
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -302,29 +303,36 @@ def test_unwritable_out_fails_before_any_work(tmp_path):
         assert dt < 30, dt  # the start-up (imports) only: the 500 steps would take minutes
 
 
-def test_check_output_dir(tmp_path):
+def test_output_folder_checks(tmp_path, monkeypatch):
     from tilegen_mi.errors import OutputError
-    from tilegen_mi.util import check_output_dir, check_output_file
+    from tilegen_mi.output import OutputFolder, check_output_file
 
-    assert check_output_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+    assert OutputFolder(tmp_path / "new" / "deeper", "capture").check().path == tmp_path / "new" / "deeper"
     assert not (tmp_path / "new").exists()  # nothing created
     (tmp_path / "f").write_text("x")
     (tmp_path / "prev").mkdir()
     (tmp_path / "prev" / "run.json").write_text("{}")
     (tmp_path / "prev" / "x.png").write_text("x")
-    check_output_dir(tmp_path / "prev", marker="run.json")
+    OutputFolder(tmp_path / "prev", "capture").check()
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "x.png").write_text("x")
     (tmp_path / "dotted").mkdir()
     (tmp_path / "dotted" / ".DS_Store").write_text("x")
-    check_output_dir(tmp_path / "dotted", marker="run.json")  # hidden files only: as good as empty
-    for path, kw, needle in [(tmp_path / "f", {}, "a file is in the way"),
-                             (tmp_path / "f" / "sub", {}, "is a file"),
-                             (tmp_path / "other", {"marker": "run.json"}, "not a previous"),
-                             ("/proc/tilegen_out", {}, "cannot write"),
-                             (tmp_path / "ok", {"free_mb": 1e12}, "MB free")]:
+    OutputFolder(tmp_path / "dotted", "capture").check()  # hidden files only: as good as empty
+    OutputFolder(tmp_path / "other", "export").check()  # an export goes into any folder
+    for path, kind, needle in [(tmp_path / "f", "capture", "a file is in the way"),
+                               (tmp_path / "f" / "sub", "capture", "is a file"),
+                               (tmp_path / "other", "capture", "not a previous capture output"),
+                               (tmp_path / "other", "run", "not a previous training run"),
+                               ("/proc/tilegen_out", "generate", "cannot write")]:
         with pytest.raises(OutputError, match=needle):
-            check_output_dir(path, **kw)
+            OutputFolder(path, kind).check()
+    monkeypatch.setenv("TILEGEN_MIN_FREE_MB", "1e12")
+    with pytest.raises(OutputError, match="MB free"):
+        OutputFolder(tmp_path / "ok", "edit").check()
+    with pytest.raises(OutputError, match="MB free"):
+        check_output_file(tmp_path / "new" / "r.png")
+    monkeypatch.delenv("TILEGEN_MIN_FREE_MB")
     with pytest.raises(OutputError, match="is a folder"):
         check_output_file(tmp_path / "prev")
     check_output_file(tmp_path / "new" / "r.png")

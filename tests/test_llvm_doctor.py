@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tilegen_mi import _llvm
+from tilegen_mi.system import llvm
 from tilegen_mi import doctor
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,22 +38,22 @@ def fake(tmp_path, monkeypatch):
     saved_env = dict(os.environ)  # ensure_llvm() exports variables: restore all of them afterwards
     for var in ("DRJIT_LIBLLVM_PATH", "CONDA_PREFIX", "LD_LIBRARY_PATH", "TILEGEN_LLVM_VERIFIED", "TILEGEN_LLVM_PROBE"):
         os.environ.pop(var, None)
-    monkeypatch.setattr(_llvm, "_karellen_dirs", lambda: [])
+    monkeypatch.setattr(llvm, "_karellen_dirs", lambda: [])
     monkeypatch.setattr(sys, "prefix", str(tmp_path / "prefix"))
     sysroot = tmp_path / "sys"
-    monkeypatch.setattr(_llvm, "SYSTEM_PATTERNS", [str(sysroot / "usr/lib/llvm-*/lib/libLLVM*.so*"),
+    monkeypatch.setattr(llvm, "SYSTEM_PATTERNS", [str(sysroot / "usr/lib/llvm-*/lib/libLLVM*.so*"),
                                                    str(sysroot / "usr/lib/x86_64-linux-gnu/libLLVM*.so*")])
     probed = []
 
     def fake_probe(path, preload=(), timeout=60.0):
         probed.append(path)
-        major = _llvm.llvm_major_from_name(path)
+        major = llvm.llvm_major_from_name(path)
         if major is None or major >= 16:
             return {"ok": True, "major": major or 18, "version": f"{major or 18}.0.0"}
         return {"ok": False, "major": None, "error": "is an LLVM older than 16 (no LLVMGetVersion)"}
 
-    monkeypatch.setattr(_llvm, "probe_llvm", fake_probe)
-    monkeypatch.setattr(_llvm, "_CHOICE", None)  # forget the cached choice; restored afterwards
+    monkeypatch.setattr(llvm, "probe_llvm", fake_probe)
+    monkeypatch.setattr(llvm, "_CHOICE", None)  # forget the cached choice; restored afterwards
     yield sysroot, probed
     os.environ.clear()
     os.environ.update(saved_env)
@@ -69,7 +69,7 @@ def fake(tmp_path, monkeypatch):
     ("/opt/custom/libLLVM.so", None),
 ])
 def test_major_from_name(path, major):
-    assert _llvm.llvm_major_from_name(path) == major
+    assert llvm.llvm_major_from_name(path) == major
 
 
 def test_system_llvm_used_when_wheel_absent_and_14_rejected(fake):
@@ -77,27 +77,27 @@ def test_system_llvm_used_when_wheel_absent_and_14_rejected(fake):
     _touch(sysroot / "usr/lib/llvm-14/lib/libLLVM-14.so")
     _touch(sysroot / "usr/lib/x86_64-linux-gnu/libLLVM-15.so.1")
     good = _touch(sysroot / "usr/lib/llvm-17/lib/libLLVM-17.so")
-    c = _llvm.find_llvm()
+    c = llvm.find_llvm()
     assert c.path == str(good) and c.version == 17 and c.source == "system"
     # newest first: 17 is accepted before 15/14 are even looked at
     _touch(sysroot / "usr/lib/llvm-19/lib/libLLVM-19.so")
-    assert _llvm.find_llvm().version == 19
+    assert llvm.find_llvm().version == 19
 
 
 def test_only_old_llvm_gives_install_hint(fake):
     sysroot, _ = fake
     _touch(sysroot / "usr/lib/llvm-14/lib/libLLVM-14.so")
     _touch(sysroot / "usr/lib/x86_64-linux-gnu/libLLVM-15.so")
-    with pytest.raises(_llvm.LLVMNotFoundError) as e:
-        _llvm.find_llvm()
+    with pytest.raises(llvm.LLVMNotFoundError) as e:
+        llvm.find_llvm()
     msg = str(e.value)
     assert "pip install karellen-llvm-core" in msg and "DRJIT_LIBLLVM_PATH" in msg
     assert "llvm-14" in msg and "LLVM 14" in msg and "LLVM 15" in msg
 
 
 def test_nothing_found_gives_install_hint(fake):
-    with pytest.raises(_llvm.LLVMNotFoundError, match="pip install karellen-llvm-core"):
-        _llvm.find_llvm()
+    with pytest.raises(llvm.LLVMNotFoundError, match="pip install karellen-llvm-core"):
+        llvm.find_llvm()
 
 
 def test_wheel_preferred_and_runtime_preloaded(fake, tmp_path, monkeypatch):
@@ -107,15 +107,15 @@ def test_wheel_preferred_and_runtime_preloaded(fake, tmp_path, monkeypatch):
     lib = _touch(wheel / "libLLVM.so.21.1")
     os.symlink(lib.name, wheel / "libLLVM.so")
     cxx = _touch(wheel / "x86_64-unknown-linux-gnu" / "libc++.so.1")
-    monkeypatch.setattr(_llvm, "_karellen_dirs", lambda: [wheel])
-    c = _llvm.find_llvm()
+    monkeypatch.setattr(llvm, "_karellen_dirs", lambda: [wheel])
+    c = llvm.find_llvm()
     assert c.source == "karellen-llvm-core" and c.version == 21 and c.path == str(lib)
     assert str(cxx) in c.preload
 
 
 def test_python_prefix_library_found(fake):
     _touch(Path(sys.prefix) / "lib" / "libLLVM-18.so")
-    c = _llvm.find_llvm()
+    c = llvm.find_llvm()
     assert c.source == "prefix" and c.version == 18
 
 
@@ -123,26 +123,26 @@ def test_env_override_checked_not_silently_replaced(fake, tmp_path, monkeypatch)
     sysroot, _ = fake
     _touch(sysroot / "usr/lib/llvm-19/lib/libLLVM-19.so")  # would be found, but the user chose otherwise
     monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(tmp_path / "missing" / "libLLVM.so"))
-    with pytest.raises(_llvm.LLVMNotFoundError, match="DRJIT_LIBLLVM_PATH=.*does not exist"):
-        _llvm.find_llvm()
+    with pytest.raises(llvm.LLVMNotFoundError, match="DRJIT_LIBLLVM_PATH=.*does not exist"):
+        llvm.find_llvm()
     old = _touch(tmp_path / "llvm-14" / "lib" / "libLLVM-14.so")
     monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(old))
-    with pytest.raises(_llvm.LLVMNotFoundError, match="LLVM 14, which aborts Dr.Jit"):
-        _llvm.find_llvm()
+    with pytest.raises(llvm.LLVMNotFoundError, match="LLVM 14, which aborts Dr.Jit"):
+        llvm.find_llvm()
     mine = _touch(tmp_path / "custom" / "libLLVM.so")
     monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(mine))
-    c = _llvm.find_llvm()
+    c = llvm.find_llvm()
     assert c.source == "env" and c.path == str(mine) and c.version == 18  # version from the (fake) probe
 
 
 def test_verified_probe_is_remembered(fake, monkeypatch):
     sysroot, probed = fake
     lib = _touch(sysroot / "usr/lib/llvm-18/lib/libLLVM-18.so")
-    monkeypatch.setattr(_llvm, "_preload", lambda libs: None)
-    c = _llvm.ensure_llvm()
+    monkeypatch.setattr(llvm, "_preload", lambda libs: None)
+    c = llvm.ensure_llvm()
     assert os.environ["DRJIT_LIBLLVM_PATH"] == c.path == str(lib) and probed == [str(lib)]
-    monkeypatch.setattr(_llvm, "_CHOICE", None)
-    _llvm.ensure_llvm()  # a child process inherits the verification: no second probe
+    monkeypatch.setattr(llvm, "_CHOICE", None)
+    llvm.ensure_llvm()  # a child process inherits the verification: no second probe
     assert probed == [str(lib)]
 
 
@@ -150,16 +150,16 @@ def test_already_imported_drjit_with_old_llvm_is_an_error(fake, monkeypatch):
     sysroot, _ = fake
     _touch(sysroot / "usr/lib/llvm-18/lib/libLLVM-18.so")
     monkeypatch.setitem(sys.modules, "drjit", object())
-    monkeypatch.setattr(_llvm, "loaded_llvm_libraries", lambda: ["/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"])
-    with pytest.raises(_llvm.LLVMNotFoundError, match="imported before tilegen_mi"):
-        _llvm.ensure_llvm()
+    monkeypatch.setattr(llvm, "loaded_llvm_libraries", lambda: ["/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"])
+    with pytest.raises(llvm.LLVMNotFoundError, match="imported before tilegen_mi"):
+        llvm.ensure_llvm()
 
 
 def test_real_probe_rejects_system_llvm14():
     p = Path("/usr/lib/llvm-14/lib/libLLVM.so")
     if not p.exists():
         pytest.skip("no system LLVM 14 here")
-    r = _llvm.probe_llvm(str(p))
+    r = llvm.probe_llvm(str(p))
     assert not r["ok"] and "older than 16" in r["error"]
 
 
@@ -214,21 +214,21 @@ def test_bogus_env_llvm_rejected_by_real_probe(tmp_path, monkeypatch, kind):
             pytest.skip("no shared C library path found")
     monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(path))
     monkeypatch.delenv("TILEGEN_LLVM_VERIFIED", raising=False)
-    with pytest.raises(_llvm.LLVMNotFoundError, match=want) as e:
-        _llvm.find_llvm(probe=True)
+    with pytest.raises(llvm.LLVMNotFoundError, match=want) as e:
+        llvm.find_llvm(probe=True)
     assert "DRJIT_LIBLLVM_PATH" in str(e.value) and "karellen-llvm-core" in str(e.value)
 
 
 def test_backend_with_garbage_llvm_raises_instead_of_dying(tmp_path, monkeypatch):
     """Without the check, Dr.Jit dies with SIGFPE on such a library; here the error comes before any import."""
-    from tilegen_mi import backend
+    from tilegen_mi.system import backend
 
     lib = _touch(tmp_path / "libLLVM-19.so", "garbage")
     monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(lib))
     monkeypatch.delenv("TILEGEN_LLVM_VERIFIED", raising=False)
-    monkeypatch.setattr(_llvm, "_CHOICE", None)
+    monkeypatch.setattr(llvm, "_CHOICE", None)
     monkeypatch.setattr(backend, "_MI", None)
-    with pytest.raises(_llvm.LLVMNotFoundError, match="cannot be loaded"):
+    with pytest.raises(llvm.LLVMNotFoundError, match="cannot be loaded"):
         backend.mitsuba("llvm_ad_rgb")
 
 

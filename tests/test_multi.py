@@ -128,7 +128,7 @@ def test_materialgan_folder_capture_recovers_material_on_left_out_image(mi, tmp_
     below that of a flat grey material, style distance below the flat material's."""
     from tilegen_mi.cli import main
     from tilegen_mi.data import sample_material
-    from tilegen_mi.validate import compare_images
+    from tilegen_mi.capture.validate import compare_images
 
     gt, _ = sample_material("stone", 9001, 32)
     with torch.no_grad():

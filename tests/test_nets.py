@@ -273,7 +273,7 @@ def test_load_generator_errors(tmp_path, monkeypatch):
 @pytest.mark.parametrize("name", ["tile", "leather", "stone", "metal"])
 def test_shipped_generators_load(name):
     """Every shipped model loads by class name, produces valid periodic maps and has a class height scale."""
-    from tilegen_mi.util import weights_dir
+    from tilegen_mi.paths import weights_dir
 
     if not (weights_dir() / f"{name}.safetensors").is_file():
         pytest.skip(f"no shipped {name} model")

@@ -133,7 +133,7 @@ def test_seam_score_detects_a_seam():
 # Mitsuba bridge
 # ------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def flash64(mi):
+def flash64(mi_module):
     from tilegen_mi.render import MitsubaRenderer
 
     return MitsubaRenderer("flash", res=64, spp=16)
@@ -187,7 +187,7 @@ def test_mitsuba_gradients_match_builtin(mi):
     assert rep["scalar_grad_ratio"]["height_scale"] == pytest.approx(1.0, abs=0.1)
 
 
-def test_mitsuba_light_scale_gradient_is_exact(flash64):
+def test_mitsuba_light_scale_gradient_is_exact(mi, flash64):
     m = smooth_test_material(64, seed=3)
     ls = torch.tensor([1.5], requires_grad=True)
     img = flash64(m, seed=5, light_scale=ls)

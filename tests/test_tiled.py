@@ -1,5 +1,5 @@
-"""Tiled synthesis (tilegen_mi.nets.tiled): equal to the untiled maps, periodic, bounded receptive field,
-memory estimates and tile choice."""
+"""Tiled synthesis (tilegen_mi.nets.tiled): equal to the untiled maps, periodic, bounded receptive field;
+memory estimates and tile choice (tilegen_mi.nets.memory)."""
 import json
 import subprocess
 import sys
@@ -11,8 +11,9 @@ import torch
 
 from tilegen_mi.errors import InputError
 from tilegen_mi.nets import load_generator
-from tilegen_mi.nets import tiled
-from tilegen_mi.util import weights_dir
+from tilegen_mi.nets import memory, tiled
+from tilegen_mi.paths import weights_dir
+from tilegen_mi.system.memory import available_memory_bytes
 
 from test_nets import G_cond, G_core, G_uncond  # noqa: F401  (shared fixtures)
 
@@ -174,35 +175,35 @@ def test_preallocated_low_precision_output(G_cond):
 
 
 def test_estimate_grows_with_area_and_choose_tile(G_cond):
-    e1 = tiled.estimate_synthesis_bytes(G_cond, 256)
-    e2 = tiled.estimate_synthesis_bytes(G_cond, 512)
+    e1 = memory.estimate_synthesis_bytes(G_cond, 256)
+    e2 = memory.estimate_synthesis_bytes(G_cond, 512)
     assert 3.5 < e2 / e1 < 4.5
-    assert tiled.estimate_synthesis_bytes(G_cond, 256, batch=3) == 3 * e1
-    full = tiled.estimate_tiled_bytes(G_cond, 512, 512)
-    assert tiled.choose_tile(G_cond, 512, full) == 512
-    assert tiled.choose_tile(G_cond, (512, 256), 10 * full) == 512
-    t = tiled.choose_tile(G_cond, 512, full // 3)
+    assert memory.estimate_synthesis_bytes(G_cond, 256, batch=3) == 3 * e1
+    full = memory.estimate_tiled_bytes(G_cond, 512, 512)
+    assert memory.choose_tile(G_cond, 512, full) == 512
+    assert memory.choose_tile(G_cond, (512, 256), 10 * full) == 512
+    t = memory.choose_tile(G_cond, 512, full // 3)
     assert t < 512 and t % tiled.tile_quantum(G_cond) == 0
-    assert tiled.estimate_tiled_bytes(G_cond, 512, t) <= full // 3
-    assert tiled.estimate_tiled_bytes(G_cond, 512, t + tiled.tile_quantum(G_cond)) > full // 3
+    assert memory.estimate_tiled_bytes(G_cond, 512, t) <= full // 3
+    assert memory.estimate_tiled_bytes(G_cond, 512, t + tiled.tile_quantum(G_cond)) > full // 3
     with pytest.raises(InputError, match="budget_bytes"):
-        tiled.choose_tile(G_cond, 512, 1 << 20)
-    assert tiled.available_memory_bytes() > 0
-    assert tiled.choose_tile(G_cond, 64) == 64  # default budget: a fraction of the available memory
+        memory.choose_tile(G_cond, 512, 1 << 20)
+    assert available_memory_bytes() > 0
+    assert memory.choose_tile(G_cond, 64) == 64  # default budget: a fraction of the available memory
 
 
 def test_shipped_4096_estimates_need_tiles():
     """The fault-campaign case: untiled 4096^2 needs several GB, 512-pixel tiles well under 2 GB."""
     G = _shipped("tile")
-    assert tiled.estimate_synthesis_bytes(G, 4096) > 6 << 30
-    assert tiled.estimate_tiled_bytes(G, 4096, 512) < 2 << 30
-    assert tiled.choose_tile(G, 4096, 4 << 30) < 4096
+    assert memory.estimate_synthesis_bytes(G, 4096) > 6 << 30
+    assert memory.estimate_tiled_bytes(G, 4096, 512) < 2 << 30
+    assert memory.choose_tile(G, 4096, 4 << 30) < 4096
 
 
 _PEAK = textwrap.dedent("""
     import json, resource, sys, torch
     from tilegen_mi.nets import load_generator
-    from tilegen_mi.nets.tiled import estimate_synthesis_bytes
+    from tilegen_mi.nets.memory import estimate_synthesis_bytes
     torch.set_num_threads(1)
     G = load_generator(sys.argv[1])[0].eval()
     size = int(sys.argv[2])
@@ -231,11 +232,11 @@ def test_generate_falls_back_to_tiles_when_the_budget_is_short(monkeypatch):
     """`tilegen generate` synthesises in tiles when the whole image would not fit the memory budget, and the
     maps are the same as the untiled ones."""
     from tilegen_mi import generate as gen_mod
-    from tilegen_mi.nets import tiled
+    from tilegen_mi.nets import memory
 
     G, _ = __import__("tilegen_mi.nets", fromlist=["x"]).load_generator("stone")
     torch.set_num_threads(1)
     (_, full, _), = list(gen_mod.generate(G, [3], size=128))
-    monkeypatch.setattr(tiled, "choose_tile", lambda G, size, **kw: 64)
+    monkeypatch.setattr(memory, "choose_tile", lambda G, size, **kw: 64)
     (_, tiles, _), = list(gen_mod.generate(G, [3], size=128))
     assert tiles.shape == full.shape and float((tiles - full).abs().max()) < 1e-5

@@ -2,7 +2,11 @@ import json
 
 import pytest
 
-from tilegen_mi.util import atomic_path, parse_seeds, write_json
+from tilegen_mi.atomic import atomic_path
+
+from tilegen_mi.checks import parse_seeds
+
+from tilegen_mi.jsonio import write_json
 
 
 def test_parse_seeds_ranges_and_lists():

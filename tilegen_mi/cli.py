@@ -16,7 +16,7 @@ COMMANDS = {
     "generate": ("tilegen_mi.generate", "generate material folders from a trained model"),
     "capture": ("tilegen_mi.capture.cli", "capture a tileable material from one flash photo"),
     "edit": ("tilegen_mi.edit", "regenerate a capture with a new or larger pattern or size"),
-    "validate": ("tilegen_mi.validate", "render a capture in a photo's geometry and compare it with the photo"),
+    "validate": ("tilegen_mi.capture.validate", "render a capture in a photo's geometry and compare it with the photo"),
     "demo": ("tilegen_mi.demo", "run the main job on embedded defaults"),
     "export": ("tilegen_mi.export.cli", "export a material folder as glTF, MaterialX, USD or a Mitsuba scene"),
     "mitsuba": ("tilegen_mi.export.mitsuba_cli", "run the standalone Mitsuba renderer with a working LLVM"),
@@ -41,9 +41,17 @@ def build_parser() -> argparse.ArgumentParser:
         sp.set_defaults(_module=mod)
         try:
             importlib.import_module(mod).add_arguments(sp)
-        except Exception as e:  # one broken feature must not take the other commands down
-            sp.set_defaults(_missing=f"{type(e).__name__}: {e}")
+        except Exception as e:  # one broken command must not take the others down; it fails when it is run
+            sp.set_defaults(_broken=e)
     return p
+
+
+def _missing_package(e: BaseException) -> str | None:
+    """The third-party package whose absence made a command's import fail, or None (then it is a bug)."""
+    name = getattr(e, "name", None) if isinstance(e, ModuleNotFoundError) else None
+    if name and not name.split(".")[0] == "tilegen_mi":
+        return name.split(".")[0]
+    return None
 
 
 def main(argv=None) -> int:
@@ -55,8 +63,13 @@ def main(argv=None) -> int:
     if not getattr(args, "command", None):
         p.print_help()
         return 0
-    if getattr(args, "_missing", None):
-        print(f"tilegen {args.command}: not available ({args._missing})", file=sys.stderr)
+    broken = getattr(args, "_broken", None)
+    if broken is not None:
+        pkg = _missing_package(broken)
+        if pkg is None:  # an error in the package itself: a bug, shown with its traceback
+            raise broken
+        print(f"tilegen {args.command}: error: needs the Python package {pkg!r}, which is not installed; "
+              f"`pip install {pkg}` (or run `bash scripts/bootstrap.sh`)", file=sys.stderr)
         return 2
     from .errors import TilegenError
 

@@ -13,7 +13,6 @@ Defaults are small so it finishes in a few minutes on 2 CPU cores (128 px, 200 s
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from .capture.options import METHODS, RENDERERS, CaptureOptions
@@ -46,54 +45,50 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from pathlib import Path
-
     import torch
 
-    from .capture import capture
-    from .capture.report import guard_out, write_outputs
+    from .capture.pipeline import CaptureJob, preflight, run_capture
     from .capture.target import highlight_leakage, photo_like_target
+    from .checks import check_threads
     from .features import get_extractor, style_distance
     from .maps.color import tonemap
 
-    from .util import check_output_dir, check_threads  # output and thread checks before any work
-    check_output_dir(args.out, "--out", marker="run.json", kind="capture output"), check_threads(args.threads)
+    check_threads(args.threads)
     if args.threads:
         torch.set_num_threads(int(args.threads))
     opts = CaptureOptions(method=args.method, steps=args.steps, size=args.size, renderer=args.renderer,
                           seed=args.seed, precision=args.precision).validate()
-    out = Path(os.path.abspath(args.out))
-    guard_out(out)
-    G = None
-    if args.method == "gan":
-        from .nets import load_generator
-
-        G, _ = load_generator(args.generator or args.cls)
     tgt = photo_like_target(args.cls, args.seed, res=args.size)
+    summary: dict = {}
+
+    def report(res) -> dict:
+        """The demo's own record: the capture against the ground truth it was made from."""
+        ex = get_extractor(opts.extractor)
+        with torch.no_grad():
+            from .render import get_renderer
+
+            r = get_renderer("mitsuba", res=args.size, spp=16) if args.renderer == "mitsuba" else get_renderer("builtin")
+            gt_img = tonemap(r(tgt.material, seed=1))
+            cap_img = tonemap(r(res.material.map_tensors(lambda t: t[..., :args.size, :args.size]), seed=1,
+                                light_scale=res.light_scale))
+            summary.update({"class": args.cls, "seed": args.seed, "target": tgt.meta,
+                            "style_distance_capture_vs_truth": float(style_distance(cap_img, gt_img, ex)),
+                            "style_distance_photo_vs_truth": float(style_distance(tgt.photo, gt_img, ex)),
+                            "mean_colour_error": float((cap_img.mean((2, 3)) - gt_img.mean((2, 3))).abs().mean()),
+                            "leakage_capture": highlight_leakage(res.material.albedo[..., :args.size, :args.size]),
+                            "leakage_truth": highlight_leakage(tgt.material.albedo)})
+        return {"extra": {"demo": summary}, "extra_materials": {"ground_truth": tgt.material},
+                "extra_images": {"truth_render.png": gt_img}}
+
+    job = CaptureJob(cls=args.cls, out=args.out, photos=[tgt.photo], options=opts, pattern=tgt.pattern,
+                     generator=args.generator, tiled=True, report=report,
+                     inputs={"photo": f"synthetic {args.cls} seed {args.seed}",
+                             "pattern": "procedural" if tgt.pattern is not None else None})
+    prep = preflight(job)  # every check before the work starts
     print(f"demo: synthetic {args.cls} flash photo (seed {args.seed}, {args.size}x{args.size}, not tileable); "
           f"capturing with {args.method} + {args.renderer} for {args.steps} steps", file=sys.stderr)
-    ex = get_extractor(opts.extractor)
-    res = capture(tgt.photo, args.cls, pattern=tgt.pattern, generator=G, options=opts)
-    with torch.no_grad():
-        from .render import get_renderer
-
-        r = get_renderer("mitsuba", res=args.size, spp=16) if args.renderer == "mitsuba" else get_renderer("builtin")
-        gt_img = tonemap(r(tgt.material, seed=1))
-        cap_img = tonemap(r(res.material.map_tensors(lambda t: t[..., :args.size, :args.size]), seed=1,
-                            light_scale=res.light_scale))
-        sd = float(style_distance(cap_img, gt_img, ex))
-        sd_photo = float(style_distance(tgt.photo, gt_img, ex))
-        colour = float((cap_img.mean((2, 3)) - gt_img.mean((2, 3))).abs().mean())
-    summary = {"demo": {"class": args.cls, "seed": args.seed, "target": tgt.meta,
-                        "style_distance_capture_vs_truth": sd, "style_distance_photo_vs_truth": sd_photo,
-                        "mean_colour_error": colour,
-                        "leakage_capture": highlight_leakage(res.material.albedo[..., :args.size, :args.size]),
-                        "leakage_truth": highlight_leakage(tgt.material.albedo)}}
-    write_outputs(res, out, inputs={"photo": f"synthetic {args.cls} seed {args.seed}",
-                                    "pattern": "procedural" if tgt.pattern is not None else None},
-                  extra=summary, extra_materials={"ground_truth": tgt.material},
-                  extra_images={"truth_render.png": gt_img})
-    d = summary["demo"]
+    res, out = run_capture(job, prep)
+    d = summary
     print(f"demo: precision {res.precision['precision']} ({res.precision['reason']})", file=sys.stderr)
     print(f"demo: done in {res.timings['total']:.0f} s ({res.timings['per_step']:.2f} s/step). Style distance "
           f"of the capture's render to the truth's render {d['style_distance_capture_vs_truth']:.4g} (the noisy "

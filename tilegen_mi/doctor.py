@@ -16,7 +16,6 @@ import importlib.metadata as md
 import importlib.util
 import json
 import os
-import platform
 import signal
 import subprocess
 import sys
@@ -44,8 +43,8 @@ KERNEL_CODE = r"""
 import json, os, sys, time
 t0 = time.time()
 out = {}
-from tilegen_mi._llvm import loaded_llvm_libraries
-from tilegen_mi.backend import default_variant, mitsuba
+from tilegen_mi.system.llvm import loaded_llvm_libraries
+from tilegen_mi.system.backend import default_variant, mitsuba
 variant = os.environ.get("TILEGEN_DOCTOR_VARIANT") or default_variant()
 mi = mitsuba(variant)
 import drjit as dr
@@ -86,18 +85,16 @@ def _check(checks: list, name: str, ok: bool, detail: str, fix: str = "", level:
 
 def versions(checks: list) -> dict:
     """Installed versions (without importing the heavy packages)."""
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    try:
-        from . import __version__
+    from .system.versions import versions as installed
 
-        out["tilegen_mi"] = __version__
-    except Exception:  # pragma: no cover
-        out["tilegen_mi"] = None
+    out = installed()
     for dist, mod, required, tested in PACKAGES:
-        try:
-            v = md.version(dist)
-        except md.PackageNotFoundError:
-            v = None
+        v = out.get(dist)
+        if dist not in out:
+            try:
+                v = md.version(dist)
+            except md.PackageNotFoundError:
+                v = None
         importable = mod is None or importlib.util.find_spec(mod) is not None
         out[dist] = v
         if required:
@@ -111,7 +108,7 @@ def versions(checks: list) -> dict:
 
 def llvm_info(checks: list) -> dict:
     """The libLLVM that Dr.Jit will get (found without loading it in this process)."""
-    from ._llvm import LLVMNotFoundError, ensure_llvm
+    from .system.llvm import LLVMNotFoundError, ensure_llvm
 
     try:
         c = ensure_llvm()
@@ -152,7 +149,7 @@ def cache_info(checks: list) -> dict:
 def weights_info(checks: list) -> dict:
     """Shipped generator checkpoints (``<class>.safetensors`` with JSON metadata) in weights_dir()."""
     from .classes import CLASSES
-    from .util import weights_dir
+    from .paths import weights_dir
 
     d = weights_dir()
     found = {}
@@ -183,7 +180,7 @@ def weights_info(checks: list) -> dict:
 def scenes_info(checks: list) -> dict:
     """The shipped Mitsuba scenes (``tilegen_mi/scenes`` in a wheel, ``scenes/`` in a checkout): every file
     of :data:`tilegen_mi.render.scenes.REQUIRED_SCENE_FILES` must be there (render, capture and demo read them)."""
-    from .util import scenes_dir
+    from .paths import scenes_dir
 
     d = scenes_dir()
     xml = sorted(p.name for p in d.glob("*.xml")) if d.is_dir() else []
@@ -285,7 +282,7 @@ def collect(kernel: bool = True, timeout: float = 180.0) -> dict:
         report["torch"] = {"error": str(e)}
     report["cpu_count"] = os.cpu_count()
     report["cpu"] = cpu_report(checks)
-    from .backend import default_variant
+    from .system.backend import default_variant
 
     report["variant_expected"] = default_variant()
     need_llvm = report["variant_expected"].startswith("llvm")
@@ -367,11 +364,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .util import check_positive  # option check before any work
+    from .checks import check_positive  # option check before any work
     check_positive(("--timeout", args.timeout))
     rep = collect(kernel=not args.no_kernel, timeout=args.timeout)
     if args.json:
-        print(json.dumps(rep, indent=1, default=str))
+        from .jsonio import json_default
+
+        print(json.dumps(rep, indent=1, default=json_default))
     else:
         print(format_report(rep))
     return 0 if rep["ok"] else 1

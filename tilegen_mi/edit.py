@@ -38,7 +38,7 @@ from typing import Optional
 
 import torch
 
-from .errors import InputError, InputFileNotFound, OutputError
+from .errors import InputError, InputFileNotFound
 
 NOISE_MODES = ("tile", "fresh")
 EDIT_FILE = "edit.json"
@@ -192,7 +192,8 @@ def edit_maps(G, lat: dict, pattern: Optional[torch.Tensor] = None, size: Option
         if G.phase_aligned and phase is None:
             k = 0 if G.cfg.conditional else 1
             phase = G.pattern_phase(pattern, nz[k] if len(nz) > k else None)
-        from .nets.tiled import choose_tile, synthesize_tiled
+        from .nets.memory import choose_tile
+        from .nets.tiled import synthesize_tiled
 
         side = max(out_size) if isinstance(out_size, (tuple, list)) else int(out_size)
         tile = choose_tile(G, out_size)  # tiles only when the whole material would not fit in memory
@@ -207,26 +208,21 @@ def edit_maps(G, lat: dict, pattern: Optional[torch.Tensor] = None, size: Option
 # ------------------------------------------------------------------------------------------------
 # command
 # ------------------------------------------------------------------------------------------------
-def _guard(out: Path) -> None:
-    if out.is_dir() and any(out.iterdir()) and not (out / EDIT_FILE).is_file():
-        raise OutputError(f"--out {out}: a non-empty folder that is not an edit output (no {EDIT_FILE}); refusing to "
-                          f"replace it. Choose a new or empty folder.")
-
-
 def run(args) -> int:
     from .capture.latent import LATENT_FILE, load_latent, save_latent
+    from .export import check_export_formats
     from .generate import write_material_folder
+    from .jsonio import write_json
     from .maps.material import Material
-    from .preflight import check_export_formats, check_out_dir
-    from .util import atomic_path, write_json
+    from .output import OutputFolder
 
     torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
     for flag, value in (("--size", args.size), ("--tiled-res", args.tiled_res), ("--spp", args.spp)):
         if value is not None and value < 1:
             raise InputError(f"{flag} must be a positive integer, got {value}")
     export = check_export_formats(args.export)
-    out = check_out_dir(args.out)
-    _guard(out)
+    out_folder = OutputFolder(args.out, "edit").check()
+    out = out_folder.path
     if not args.no_tiled:
         from .render.scenes import check_scene
 
@@ -257,19 +253,19 @@ def run(args) -> int:
               "noise": args.noise, "seed": args.seed if args.noise == "fresh" else None,
               "generator": G.source, "height_scale": float(meta["height_scale"]),
               "light_scale": float(meta.get("light_scale", 1.0))}
-    with atomic_path(out) as tmp:
+    with out_folder.write() as tmp:  # one swap: material, previews, latent, edit.json and the export
         record["tiled_preview"] = write_material_folder(
             mat, tmp, new["pattern"], not args.no_tiled, args.tiled_res, args.spp,
             extra_meta={"edit": {k: record[k] for k in ("capture", "pattern", "noise")}},
             light_scale=float(meta.get("light_scale", 1.0)))
         save_latent(tmp / LATENT_FILE, new, cls, meta.get("generator"), new["pattern"], meta["height_scale"],
                     meta.get("light_scale", 1.0), {"edited_from": str(lat["path"]), "pattern_file": args.pattern})
-        write_json(tmp / EDIT_FILE, record)
-    if export:
-        from .export import export_material
+        if export:
+            from .export import export_material
 
-        record["export"] = {k: str(v) for k, v in export_material(out, export, out / "export").items()}
-        write_json(out / EDIT_FILE, record)
+            record["export"] = {k: str(out / Path(v).relative_to(tmp)) for k, v in
+                                export_material(tmp, export, tmp / "export").items()}
+        write_json(tmp / EDIT_FILE, record)
     print(json.dumps({"out": str(out), "class": cls, "size": list(x.shape[-2:])}))
     print(f"edited {cls} capture {args.capture} -> {out} ({x.shape[-1]}x{x.shape[-2]}, noise {args.noise})",
           file=sys.stderr)

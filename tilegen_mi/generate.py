@@ -27,7 +27,8 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import InputError, OutputError
+from .errors import InputError
+from .system.llvm import LLVMNotFoundError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -86,7 +87,7 @@ def write_material_folder(mat, folder, pattern=None, tiled: bool = True, tiled_r
 
         img = render_tiled(mat, n=2, res=tiled_res, spp=spp, seed=int(seed), light_scale=light_scale)
         note = "mitsuba render_tiled (scenes/preview.xml)"
-    except Exception as e:  # Mitsuba unavailable: still give a tiled preview
+    except (ImportError, LLVMNotFoundError) as e:  # no usable Mitsuba here (only that): a built-in preview
         import torch.nn.functional as F
 
         img = F.interpolate(render_flash(mat.tile(2), light_scale), size=(tiled_res, tiled_res), mode="area")
@@ -121,7 +122,8 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
 
     import torch
 
-    from .nets.tiled import choose_tile, estimate_synthesis_bytes, synthesize_tiled
+    from .nets.memory import choose_tile, estimate_synthesis_bytes
+    from .nets.tiled import synthesize_tiled
 
     cfg = G.cfg
     for seed in seeds:
@@ -149,17 +151,22 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
 def run(args) -> int:
     import torch
 
+    from .export import check_export_formats
     from .maps.images import load_pattern
-    from .preflight import check_export_formats, check_out_dir
-    from .util import parse_seeds, progress, write_json
+    from .output import OutputFolder
+    from .checks import parse_seeds
+    from .progress import progress
+    from .jsonio import write_json
 
-    from .util import check_finite, check_output_dir  # before any work: options, the output folder
-    check_output_dir(args.out, "--out"), check_finite(("--truncation", args.truncation))
+    from .checks import check_finite  # before any work: options, the output folder
+
+    check_finite(("--truncation", args.truncation))
     for flag, value in (("--size", args.size), ("--tiled-res", args.tiled_res), ("--spp", args.spp)):
         if value is not None and value < 1:
             raise InputError(f"{flag} must be a positive integer, got {value}")
     export = check_export_formats(getattr(args, "export", None))
-    out = check_out_dir(args.out)
+    out_folder = OutputFolder(args.out, "generate").check()
+    out = out_folder.path
     if not args.no_tiled:
         from .render.scenes import check_scene
 
@@ -171,10 +178,6 @@ def run(args) -> int:
     cfg = G.cfg
     cls = cfg.material_class or Path(args.material_class).stem
     seeds = parse_seeds(args.seeds)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"--out {out}: cannot create the folder ({e.strerror or e}); choose another --out") from e
     pattern, pattern_source = None, None
     if args.pattern:
         if not cfg.conditional:
@@ -194,22 +197,23 @@ def run(args) -> int:
               file=sys.stderr)
     tiled_note = None
     written, exported = [], {}
-    for seed, x, pat in progress(generate(G, seeds, pattern, args.size, args.truncation, cls), total=len(seeds),
-                                 desc=f"generate {cls}"):
-        mat = G.to_material(x, model=meta.get("path"), seed=int(seed), truncation=args.truncation,
-                            pattern=pattern_source)
-        folder = out / f"{cls}_seed{seed:04d}"
-        tiled_note = write_material_folder(mat, folder, pat, not args.no_tiled, args.tiled_res, args.spp, int(seed),
-                                           extra_meta={"generator_kimg": meta.get("kimg")})
-        if export:
-            from .export import export_material
+    with out_folder.write() as tmp:  # one swap: every material folder, the exports and generate.json
+        for seed, x, pat in progress(generate(G, seeds, pattern, args.size, args.truncation, cls),
+                                     total=len(seeds), desc=f"generate {cls}"):
+            mat = G.to_material(x, model=meta.get("path"), seed=int(seed), truncation=args.truncation,
+                                pattern=pattern_source)
+            name = f"{cls}_seed{seed:04d}"
+            tiled_note = write_material_folder(mat, tmp / name, pat, not args.no_tiled, args.tiled_res, args.spp,
+                                               int(seed), extra_meta={"generator_kimg": meta.get("kimg")})
+            if export:
+                from .export import export_material
 
-            exported[folder.name] = {k: str(v) for k, v in
-                                     export_material(folder, export, out / "export" / folder.name).items()}
-        written.append(str(folder))
-    write_json(out / "generate.json", {"class": cls, "model": meta.get("path"), "kimg": meta.get("kimg"),
-                                       "seeds": seeds, "truncation": args.truncation, "pattern": pattern_source,
-                                       "size": list(x.shape[-2:]), "tiled_preview": tiled_note,
-                                       "materials": written, **({"export": exported} if export else {})})
+                exported[name] = {k: str(out / Path(v).relative_to(tmp)) for k, v in
+                                  export_material(tmp / name, export, tmp / "export" / name).items()}
+            written.append(str(out / name))
+        write_json(tmp / "generate.json", {"class": cls, "model": meta.get("path"), "kimg": meta.get("kimg"),
+                                           "seeds": seeds, "truncation": args.truncation, "pattern": pattern_source,
+                                           "size": list(x.shape[-2:]), "tiled_preview": tiled_note,
+                                           "materials": written, **({"export": exported} if export else {})})
     print(json.dumps({"out": str(out), "materials": len(written), "size": list(x.shape[-2:])}))
     return 0

@@ -2,7 +2,8 @@
 
 Every sheet of the package is made here: the training sample sheets (``RUN_DIR/samples/*.png``), the
 dataset contact sheet (``tilegen dataset``: ``contact.png``) and the evaluation sheets
-(``scripts/eval_generator.py --sheets``: ``docs/samples_<class>.png``).
+(``scripts/eval_generator.py --sheets``: ``docs/samples_<class>.png``), and the labelled one-row sheets of
+validation and the benchmarks (:func:`labelled_row`).
 
 Display conversion of a :class:`~tilegen_mi.maps.material.Material` (all columns are (B, 3, H, W) in [0, 1]):
 
@@ -26,7 +27,7 @@ import torch.nn.functional as F
 from .maps.color import tonemap
 
 __all__ = ["SAMPLE_COLUMNS", "CONTACT_COLUMNS", "COLUMN_NAMES", "grey", "pattern_display", "flash_display",
-           "material_columns", "write_sheet", "save_material_sheet"]
+           "material_columns", "write_sheet", "save_material_sheet", "labelled_row"]
 
 #: Training and evaluation sample sheets: the condition first, the render last.
 SAMPLE_COLUMNS = ("pattern", "albedo", "height", "roughness", "metallic", "flash")
@@ -95,7 +96,7 @@ def write_sheet(path, columns: Sequence[torch.Tensor], cell: int | None = None, 
     import numpy as np
     from PIL import Image
 
-    from .util import atomic_path
+    from .atomic import atomic_path
 
     rows = []
     for i in range(columns[0].shape[0]):
@@ -120,3 +121,31 @@ def save_material_sheet(path, mat, pattern: torch.Tensor | None = None, columns:
                         cell: int | None = None, pad: int = 2) -> Path:
     """Write the sheet of a batch of materials: one row per item, ``columns`` as in :func:`material_columns`."""
     return write_sheet(path, material_columns(mat, pattern, columns), cell=cell, pad=pad)
+
+
+def labelled_row(images: Sequence[torch.Tensor], labels: Sequence[str], path,
+                 cell: int = 160, title: str | None = None) -> Path:
+    """A one-row PNG of display images (each (1, C, H, W) in [0, 1]) with labels, written atomically."""
+    import numpy as np
+    from PIL import Image, ImageDraw, ImageFont
+
+    from .atomic import atomic_path
+
+    font = ImageFont.load_default()
+    top = 16 if title else 0
+    sheet = Image.new("RGB", (cell * len(images), cell + 14 + top), "white")
+    d = ImageDraw.Draw(sheet)
+    if title:
+        d.text((4, 2), title, fill=(30, 30, 30), font=font)
+    for i, (im, lab) in enumerate(zip(images, labels)):
+        t = im.detach().float().clamp(0, 1)[0]
+        if t.shape[0] == 1:
+            t = t.repeat(3, 1, 1)
+        a = (t.permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+        tile = Image.fromarray(a).resize((cell, cell), Image.LANCZOS)
+        sheet.paste(tile, (i * cell, top))
+        d.text((i * cell + 3, top + cell + 1), lab, fill=(30, 30, 30), font=font)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        sheet.save(tmp, format="PNG", optimize=True)
+    return path

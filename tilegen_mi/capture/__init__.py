@@ -19,7 +19,7 @@ _PUBLIC = {
     "RENDERERS": "options", "CLASS_INIT": "options",
     "load_inputs": "inputs", "check_inputs": "inputs", "pattern_multiple": "inputs",
     "CaptureLoss": "losses",
-    "capture": "loop", "class_generator": "loop", "embed_neutral": "loop", "initial_height_scale": "loop",
+    "capture": "loop", "embed_neutral": "loop", "initial_height_scale": "loop",
     "initial_ws": "loop", "make_renderer": "loop", "periodicity_error": "loop",
 }
 

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import sys
 
+from ..checks import check_threads
 from ..classes import CLASSES
-from ..errors import InputFileNotFound
-from .options import CLASS_INIT, INITS, METHODS, RENDERERS, CaptureOptions
 from ..system.cpu import PRECISIONS
+from .multi import EXPOSURES
+from .options import CLASS_INIT, INITS, METHODS, RENDERERS, CaptureOptions
+from .pipeline import CaptureJob, run_capture
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
@@ -60,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", default=None, help="MaterialGAN-layout parameters.json with the photos' geometry")
     p.add_argument("--leave-out", type=int, default=None,
                    help="multi-photo: capture without photo K and validate on it (written to OUT/validation)")
-    p.add_argument("--exposure", choices=("free", "fixed"), default="free",
+    p.add_argument("--exposure", choices=EXPOSURES, default="free",
                    help="multi-photo: optimise a per-photo exposure gain (free) or not (default free)")
     p.add_argument("--spp", type=int, default=d.spp, help=f"Mitsuba samples per pixel in the loop (default {d.spp})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"random seed (default {d.seed})")
@@ -100,69 +100,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also export the material (gltf | mtlx | usd | mitsuba | all, or a comma list) into OUT/export/")
 
 
-def preflight(args, options: CaptureOptions) -> list:
-    """Everything the capture will write or read after optimising, checked before it starts: the output
-    folder, the export formats and every scene (the capture scene for Mitsuba, the tiled preview scene)."""
-    from ..preflight import check_export_formats, check_out_dir
-    from ..render.scenes import check_scene
-
-    export = check_export_formats(args.export)
-    check_out_dir(args.out)
-    if options.renderer == "mitsuba":
-        check_scene(options.scene or "flash")
-    if not args.no_tiled:
-        check_scene("preview")
-    return export
-
-
 def options_from_args(args) -> CaptureOptions:
     """The validated :class:`CaptureOptions` of parsed ``tilegen capture`` arguments."""
-    scenes = getattr(args, "scene_list", None) or []
-    args.scene = scenes[0] if len(scenes) == 1 and len(args.photo) == 1 else None
+    args.scene = None  # scenes travel in the job (one per photo, or one replacing the flash scene)
     kw = {name: getattr(args, name) for name in _FROM_ARGS}
     return dataclasses.replace(CaptureOptions(), **kw, shift=not args.no_shift,
                                optimize_scales=not args.fixed_scales).validate()
 
 
-def run(args) -> int:
-    from .inputs import load_inputs
-    from .loop import capture
-    from .report import guard_out, write_outputs
-
-    from ..util import check_output_dir, check_threads  # output and thread checks before any work
-    check_output_dir(args.out, "--out", marker="run.json", kind="capture output"), check_threads(args.threads)
+def job_from_args(args) -> CaptureJob:
+    """The :class:`~tilegen_mi.capture.pipeline.CaptureJob` of parsed ``tilegen capture`` arguments."""
+    check_threads(args.threads)
     options = options_from_args(args)
-    from .multi import run_multi, wants_multi
+    return CaptureJob(cls=args.cls, out=args.out, photos=list(args.photo), options=options, pattern=args.pattern,
+                      generator=args.generator, scenes=list(getattr(args, "scene_list", None) or []),
+                      params=args.params, leave_out=args.leave_out, exposure=args.exposure, export=args.export,
+                      tiled=not args.no_tiled)
 
-    if wants_multi(args):
-        return run_multi(args, options)
-    args.photo = args.photo[0]
-    if args.scene is not None and not os.path.isfile(args.scene):
-        raise InputFileNotFound(f"--scene {args.scene}: no such scene file; check the path (scene files: docs/scenes.md)")
-    out = os.path.abspath(args.out)
-    guard_out(out)  # fail before the optimisation, not after it
-    export = preflight(args, options)
-    from ..preflight import check_capture_memory
 
-    check_capture_memory(options.size, options.scale or 1)  # before any work: a size that cannot fit is refused
-    note = lambda m: print(m, file=sys.stderr)  # noqa: E731
-    photo, pattern, info = load_inputs(args.photo, args.cls, args.pattern, size=options.size,
-                                       method=options.method, scale=options.scale, notice=note)
-    G = None
-    if options.method == "gan":
-        from ..nets import load_model
-
-        G, _ = load_model(args.cls, args.generator)
-    res = capture(photo, args.cls, pattern=pattern, generator=G, options=options)
-    for e in res.events:
-        note(f"notice: {e}")
-    write_outputs(res, out, inputs=info, tiled=not args.no_tiled)
-    if export:
-        from ..export import export_material
-
-        for fmt, path in export_material(os.path.join(out, "material"), export, os.path.join(out, "export")).items():
-            note(f"export {fmt}: {path}")
-    print(f"captured {args.cls} ({options.method}) -> {out}  final loss {res.final['total']:.4g} "
-          f"(style {res.final['style']:.4g}, L1 {res.final['l1']:.4g}), {res.timings['total']:.1f} s; "
-          f"open {os.path.join(out, 'report.html')}")
+def run(args) -> int:
+    job = job_from_args(args)
+    res, out = run_capture(job)
+    n = len(res.target)
+    print(f"captured {args.cls} ({job.options.method}){f' from {n} photos' if n > 1 else ''} -> {out}  final loss "
+          f"{res.final['total']:.4g} (style {res.final['style']:.4g}, L1 {res.final['l1']:.4g}), "
+          f"{res.timings['total']:.1f} s ({res.timings['per_step']:.3f} s/step); open {out / 'report.html'}")
     return 0

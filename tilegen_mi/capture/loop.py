@@ -44,52 +44,31 @@ checks in :mod:`.inputs`.
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
-import os
-import sys
 import time
-from pathlib import Path
 from typing import Any, Callable, Optional
 
 import torch
 import torch.nn.functional as F
 
 from ..classes import CONDITIONAL_CLASSES, get_class
-from ..errors import CaptureDiverged, InputError, InputFileNotFound
+from ..errors import CaptureDiverged, InputError
 from ..features import get_extractor, style_distance_to
 from ..maps.color import tonemap
 from ..maps.material import Material
 from ..maps.resample import resize
+from ..nets import load_model
 from ..system.cpu import resolve_precision
+from ..tiling import boundary_band
 from .inputs import check_inputs
-from ..tiling import band_amplitudes, boundary_band
 from .losses import CaptureLoss, pixel_loss
 from .options import CLASS_INIT, CaptureOptions, CaptureResult
 from .params import CameraField, GanParams, PixelParams, prepare_generator
+from .stage import Objective, Stage
 
-__all__ = ["capture", "class_generator", "embed_neutral", "initial_height_scale", "initial_ws", "make_renderer",
+__all__ = ["capture", "embed_neutral", "initial_height_scale", "initial_ws", "make_renderer",
            "periodicity_error"]
-
-
-def class_generator(cls: str, folder: str | Path | None = None):
-    """The generator of class ``cls``: the shipped model, or the one in ``folder`` (``<cls>.safetensors``,
-    ``<cls>/G_ema.safetensors`` or a run folder ``<cls>/``), loaded with :func:`tilegen_mi.nets.load_generator`
-    (which records its ``source``).
-
-    Raises:
-        InputFileNotFound: no generator for ``cls`` in ``folder``.
-    """
-    from ..nets import load_generator
-
-    if folder is None:
-        return load_generator(cls)[0]
-    d = Path(folder)
-    for cand in (d / f"{cls}.safetensors", d / cls / "G_ema.safetensors", d / cls):
-        if cand.exists():
-            return load_generator(str(cand))[0]
-    raise InputFileNotFound(f"no generator for {cls!r} under {d} ({cls}.safetensors or {cls}/G_ema.safetensors)")
 
 
 def initial_height_scale(cls: str, material_res: int, generator=None) -> float:
@@ -199,16 +178,6 @@ def initial_ws(G, cls: str, pattern: Optional[torch.Tensor], init: str, gen: tor
                          precision=options.precision)
 
 
-def _window(mat: Material, n: int) -> Material:
-    if mat.size == (n, n):
-        return mat
-    return mat.map_tensors(lambda t: t[..., :n, :n])
-
-
-def _finite(tensors) -> bool:
-    return all(bool(torch.isfinite(t).all()) for t in tensors)
-
-
 def _check_generator(G, cls: str, conditional: bool) -> None:
     gcls = getattr(G.cfg, "material_class", None)
     if gcls is not None and gcls != cls:
@@ -233,7 +202,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
             the material side: ``M = N`` for a pattern of the photo's extent, ``M = k N`` for a k times
             larger material (see the module docstring and :func:`~tilegen_mi.capture.inputs.pattern_multiple`).
         generator: a :class:`~tilegen_mi.nets.TileGenerator` (GAN method); ``None`` loads the shipped
-            ``cls`` model (:func:`class_generator`).
+            ``cls`` model (:func:`tilegen_mi.nets.load_model`).
         options: :class:`CaptureOptions`; keyword ``overrides`` replace single fields.
         renderer: a renderer object ``r(material, seed=None, light_scale=1.0) -> (B, 3, H, W)`` (linear)
             used instead of ``options.renderer`` (a string here sets ``options.renderer``).
@@ -269,7 +238,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         events.append(choice.notice)
     G = None
     if options.method == "gan":
-        G = class_generator(cls) if generator is None else generator
+        G = load_model(cls)[0] if generator is None else generator
         _check_generator(G, cls, cls in CONDITIONAL_CLASSES)
     source = getattr(G, "source", None)
     if views is not None:
@@ -300,96 +269,27 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     scales = [log_h, log_l] if options.optimize_scales else []
     if views is not None:  # per-photo exposure scales of a multi-photo capture
         scales = scales + views.variables()
-    shift_gen = torch.Generator().manual_seed(int(options.seed) + 1)
     band_weight = 0.0 if aligned else options.band_weight
-
-    def evaluate(x: torch.Tensor, seed: int, dy: int = 0, dx: int = 0) -> tuple[dict, torch.Tensor]:
-        """Losses of maps ``x`` rolled by (dy, dx): the window's render times the camera field."""
-        mat = Material.from_channels(x, height_scale=log_h.exp(), material_class=cls)
-        if dy or dx:
-            mat = mat.roll(dy, dx)
-        img = renderer(_window(mat, n), seed=seed, light_scale=log_l.exp()) * field()
-        losses = loss_fn(tonemap(img))
-        if band_weight:
-            band = band_amplitudes(x[:, :3]).sum(1)
-            losses["band"] = band
-            losses["total"] = losses["total"] + band_weight * band
-        return losses, img
-
-    def stage(name: str, steps: int, maps_fn: Callable[[], torch.Tensor], variables: list, lr: float,
-              extra: Callable[[torch.Tensor], dict] | None = None, offset: int = 0) -> None:
-        """One Adam optimisation of ``variables`` (with roll-back on NaN/Inf), appending to ``history``."""
-        opt = torch.optim.Adam(variables, lr=lr, betas=(0.9, 0.999))
-        rollbacks = 0
-        ticker = _Progress(f"capture {cls} ({name})", steps, options)
-        for i in range(steps):
-            step = offset + i
-            t0 = time.perf_counter()
-            shifted = bool(options.shift and not aligned)
-            dy = dx = 0
-            if shifted:
-                dy, dx = (int(v) for v in torch.randint(0, m, (2,), generator=shift_gen))
-            snapshot = ([v.detach().clone() for v in variables], copy.deepcopy(opt.state_dict()))
-            x = maps_fn()
-            losses, _ = evaluate(x, options.seed * 100003 + step, dy, dx)
-            if extra is not None:
-                for k, v in extra(x).items():
-                    losses[k] = v
-                    losses["total"] = losses["total"] + v
-            total = losses["total"].sum()
-            ok = bool(torch.isfinite(total))
-            if ok:
-                opt.zero_grad(set_to_none=True)
-                total.backward()
-                ok = _finite(v.grad for v in variables if v.grad is not None)
-                if ok:
-                    opt.step()
-                    ok = _finite(v.detach() for v in variables)
-            if not ok:
-                rollbacks += 1
-                with torch.no_grad():
-                    for v, s in zip(variables, snapshot[0]):
-                        v.copy_(s)
-                opt.load_state_dict(snapshot[1])
-                lr *= 0.5
-                for g in opt.param_groups:
-                    g["lr"] = lr
-                events.append(f"step {step}: non-finite loss/gradient/variable; rolled back, lr -> {lr:g}")
-                if rollbacks > options.max_rollbacks:
-                    raise CaptureDiverged(
-                        f"capture diverged: NaN/Inf at step {step} after {options.max_rollbacks} roll-backs "
-                        f"(lr halved each time, now {lr:g}). Try a smaller --lr, another --init or --seed, or "
-                        f"check the photo and scene.")
-            rec = {"step": step, "stage": name, **{k: float(v.detach().sum()) for k, v in losses.items()},
-                   "shifted": shifted, "height_scale": float(log_h.detach().exp()),
-                   "light_scale": float(log_l.detach().exp()), "lr": lr, "ok": ok,
-                   "seconds": time.perf_counter() - t0}
-            step_times.append(rec["seconds"])
-            history.append(rec)
-            ticker.update(i, rec)
-            if callback is not None:
-                callback(step, rec)
-        ticker.close()
+    objective = Objective(cls, n, renderer, loss_fn, field, log_h, log_l, band_weight)
+    stage = Stage(objective, options, m, aligned=aligned, events=events, callback=callback)
 
     # ---- optimisation ------------------------------------------------------------------------------
-    history: list[dict] = []
-    step_times: list[float] = []
-    stage(options.method, options.steps, params.maps, params.tensors() + scales + field.tensors(), options.lr)
+    stage.run(options.method, options.steps, params.maps, params.tensors() + scales + field.tensors(), options.lr)
     latent = params.latent()
     if options.refine:
         with torch.no_grad():
             anchor = params.maps(full=True).detach()
         params = PixelParams.from_maps(anchor)
-        stage("refine", options.refine, params.maps, params.tensors() + scales + field.tensors(),
-              options.refine_lr, offset=options.steps,
-              extra=lambda x: {"prior": options.refine_weight * (x - anchor).abs().mean().reshape(1)})
+        stage.run("refine", options.refine, params.maps, params.tensors() + scales + field.tensors(),
+                  options.refine_lr, offset=options.steps,
+                  extra=lambda x: {"prior": options.refine_weight * (x - anchor).abs().mean().reshape(1)})
     t_opt = time.perf_counter()
 
     # ---- final unshifted pass -----------------------------------------------------------------------
     with torch.no_grad():
         x = params.maps(full=True).detach()
         mat_full = Material.from_channels(x, height_scale=float(log_h.detach().exp()), material_class=cls)
-        losses, img = evaluate(x, options.seed * 100003 + options.steps + options.refine)
+        losses, img = objective(x, stage.step_seed(options.steps + options.refine))
         final = {k: float(v.sum()) for k, v in losses.items()}
         final["style_distance"] = float(style_distance_to(tonemap(img), loss_fn.target_grams, extractor).sum())
     if not math.isfinite(final["total"]):
@@ -407,44 +307,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         final["periodicity_error"] = periodicity_error(G, latent, pattern)
     t_end = time.perf_counter()
     timings = {"setup": t_setup - t_start, "init": t_init - t_setup, "optimise": t_opt - t_init,
-               "per_step": (sum(step_times) / len(step_times)) if step_times else 0.0,
-               "first_step": step_times[0] if step_times else 0.0,
-               "per_step_after_first": (sum(step_times[1:]) / (len(step_times) - 1)) if len(step_times) > 1 else 0.0,
-               "final": t_end - t_opt, "total": t_end - t_start}
+               **stage.timings(), "final": t_end - t_opt, "total": t_end - t_start}
     return CaptureResult(material=material, render=img.detach(), target=target, pattern=pattern,
-                         history=history, final=final, timings=timings, options=options, latent=latent,
+                         history=stage.history, final=final, timings=timings, options=options, latent=latent,
                          events=events, generator=source, precision=choice.to_json())
-
-
-class _Progress:
-    """Progress of one optimisation stage: a tqdm bar on a terminal, else (stderr redirected to a log) one
-    line every ``options.progress_every`` seconds with the step, the loss terms, s/step and the ETA."""
-
-    def __init__(self, desc: str, total: int, options: CaptureOptions):
-        from ..util import progress
-
-        self.desc, self.total = desc, total
-        self.every = float(options.progress_every)
-        tty = sys.stderr.isatty() or os.environ.get("TILEGEN_PROGRESS") == "1"
-        self.bar = progress(total=total, desc=desc, disable=not (options.progress and tty))
-        self.lines = bool(options.progress and not tty and total)
-        self.t0 = self.last = time.perf_counter()
-
-    def update(self, i: int, rec: dict) -> None:
-        self.bar.update(1)
-        self.bar.set_postfix(loss=f"{rec['total']:.4g}", refresh=False)
-        now = time.perf_counter()
-        if self.lines and (now - self.last >= self.every or i + 1 == self.total):
-            self.last = now
-            per = (now - self.t0) / (i + 1)
-            terms = ", ".join(f"{k} {rec[k]:.4g}" for k in ("style", "l1", "band", "prior") if k in rec)
-            print(f"{self.desc}: step {i + 1}/{self.total}  loss {rec['total']:.4g} ({terms})  {per:.3f} s/step  "
-                  f"ETA {_duration(per * (self.total - i - 1))}", file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        self.bar.close()
-
-
-def _duration(s: float) -> str:
-    s = int(round(s))
-    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -32,7 +31,7 @@ from ..maps.resample import resize
 from .losses import CaptureLoss
 from .views import View, flash_view
 
-__all__ = ["PhotoViews", "MultiPhotoLoss", "capture_multi", "views_sheet", "write_multi_outputs", "EXPOSURES"]
+__all__ = ["PhotoViews", "MultiPhotoLoss", "capture_multi", "views_sheet", "photos_and_views", "EXPOSURES"]
 
 EXPOSURES = ("free", "fixed")
 
@@ -156,30 +155,9 @@ def views_sheet(photos: torch.Tensor, renders: torch.Tensor) -> torch.Tensor:
     return torch.cat(rows, 1)[None]
 
 
-def write_multi_outputs(result, out_dir, inputs: Optional[dict] = None, tiled: bool = True,
-                        command: Optional[list] = None) -> Path:
-    """The capture folder of :func:`~tilegen_mi.capture.report.write_outputs` for a multi-photo result: the
-    first photo as ``target.png`` / ``render.png`` and ``views.png`` (every photo beside its re-render and
-    the difference) in the report; ``run.json`` records the views and exposure gains."""
-    from .report import write_outputs
-
-    first = dataclasses.replace(result, render=result.render[:1], target=result.target[:1])
-    extra = {"views": result.material.meta.get("views"), "exposure_gains": result.material.meta.get("exposure_gains"),
-             "per_photo_style": result.final.get("per_photo_style")}
-    return write_outputs(first, out_dir, inputs=inputs, tiled=tiled, command=command, extra=extra,
-                         extra_images={"views.png": views_sheet(result.target, result.render)})
-
-
 # ------------------------------------------------------------------------------------------------
-# command line (called from tilegen_mi.capture.cli)
+# photos and their geometries from the command line (used by tilegen_mi.capture.pipeline)
 # ------------------------------------------------------------------------------------------------
-def wants_multi(args) -> bool:
-    """Whether ``tilegen capture`` arguments ask for the multi-photo capture."""
-    return (len(args.photo) > 1 or getattr(args, "params", None) is not None
-            or len(getattr(args, "scene_list", None) or []) > 1
-            or getattr(args, "leave_out", None) is not None or os.path.isdir(args.photo[0]))
-
-
 def photos_and_views(photo_args: Sequence[str], scenes: Optional[Sequence[str]], params: Optional[str]):
     """(photo paths, views) from the command line: a MaterialGAN folder, photos with ``--params``, or photos
     with one ``--scene`` each (no geometry at all: every photo is a co-located flash photo)."""
@@ -202,46 +180,3 @@ def photos_and_views(photo_args: Sequence[str], scenes: Optional[Sequence[str]],
             raise InputError(f"--scene given {len(scenes)} times for {len(paths)} photos; give one scene per photo")
         return paths, [view_from_scene(s, name=p.name) for s, p in zip(scenes, paths)]
     return paths, [flash_view(p.name) for p in paths]
-
-
-def run_multi(args, options) -> int:
-    """``tilegen capture PHOTO [PHOTO ...] (--scene XML per photo | --params parameters.json) [--leave-out K]``."""
-    from ..maps import load_photo
-    from .inputs import load_inputs
-    from .report import guard_out
-
-    note = lambda m: print(m, file=sys.stderr)  # noqa: E731
-    out = os.path.abspath(args.out)
-    guard_out(out)
-    paths, views = photos_and_views(args.photo, args.scene_list, args.params)
-    held = None
-    if args.leave_out is not None:
-        k = int(args.leave_out)
-        if not 0 <= k < len(paths) or len(paths) < 2:
-            raise InputError(f"--leave-out {k}: needs at least 2 photos and 0 <= K < {len(paths)}")
-        held = (paths[k], views[k])
-        paths, views = paths[:k] + paths[k + 1:], views[:k] + views[k + 1:]
-    photo0, pattern, info = load_inputs(paths[0], args.cls, args.pattern, size=options.size, method=options.method,
-                                        scale=options.scale, notice=note)
-    photos = [photo0] + [load_photo(p, size=options.size) for p in paths[1:]]
-    info.update(photos=[str(p) for p in paths])
-    G = None
-    if options.method == "gan":
-        from ..nets import load_generator
-
-        G, _ = load_generator(args.generator or args.cls)
-    res = capture_multi(torch.cat(photos, 0), views, args.cls, pattern=pattern, generator=G, options=options,
-                        renderer=options.renderer, exposure=args.exposure)
-    for e in res.events:
-        note(f"notice: {e}")
-    write_multi_outputs(res, out, inputs=info, tiled=not args.no_tiled)
-    print(f"captured {args.cls} ({options.method}) from {len(paths)} photos -> {out}  final loss "
-          f"{res.final['total']:.4g}, {res.timings['total']:.1f} s (per step {res.timings['per_step']:.3f} s)")
-    if held is not None:
-        from ..validate import validate
-
-        rep = validate(out, held[0], held[1], out_dir=os.path.join(out, "validation"), renderer=options.renderer)
-        print(f"left-out photo {held[0]}: style distance {rep['style_distance']:.4g}, mean-colour error "
-              f"{rep['mean_colour_error']:.4g}, highlight offset {rep['highlight_offset']:.3g} "
-              f"-> {os.path.join(out, 'validation')}")
-    return 0

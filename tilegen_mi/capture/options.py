@@ -116,6 +116,9 @@ class CaptureOptions:
             raise InputError(f"init must be one of {INITS}, got {self.init!r}")
         if self.steps < 0:
             raise InputError(f"steps must be >= 0, got {self.steps}")
+        if not (isinstance(self.spp, int) and 1 <= self.spp <= 65536):
+            raise InputError(f"spp (--spp) must be a whole number of samples per pixel from 1 to 65536, got "
+                             f"{self.spp!r}")
         if not self.lr > 0:
             raise InputError(f"lr must be positive, got {self.lr}")
         if self.size < 16:

@@ -1,14 +1,15 @@
 """Capture outputs: the folder layout, the loss plot (drawn with Pillow) and ``report.html``.
 
-:func:`write_outputs` writes one capture folder atomically (everything goes into a temporary sibling that
-replaces ``out_dir`` only when complete, so an interrupted capture leaves no half-written folder)::
+:func:`write_capture` writes the files of one capture folder into the new side of an
+:class:`~tilegen_mi.output.OutputFolder` swap (the capture pipeline, :mod:`.pipeline`, owns the swap, so an
+interrupted capture leaves no half-written folder; :func:`write_outputs` is the same for a library caller)::
 
     out_dir/
       material/      the captured material (tilegen_mi.maps.io.save_material layout)
       target.png     the photo as used (centre crop, resized; display values)
       pattern.png    the condition pattern (conditional classes)
       render.png     re-render of the result in the capture scene (tonemapped)
-      tiled.png      2x2 tiled Mitsuba render (scenes/preview.xml)
+      tiled_2x2.png  2x2 tiled Mitsuba render (scenes/preview.xml)
       loss.png       loss curves
       report.html    everything on one page (images referenced relatively)
       run.json       options, versions, seed, timings, final losses, tileability, loss history
@@ -20,21 +21,19 @@ import html
 import json
 import math
 import os
-import platform
 import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-import torch
-
-from ..errors import InputError
+from ..atomic import atomic_path
+from ..jsonio import json_default
 from ..maps.color import tonemap
-from ..util import atomic_path
+from ..output import OutputFolder
+from ..system.versions import versions
 
 RUN_FILE = "run.json"
-#: The names a capture writes; re-capturing into a capture folder keeps the user's other files in it.
-CAPTURE_FILES = frozenset({"material", "target.png", "pattern.png", "render.png", "tiled.png", "loss.png",
-                           RUN_FILE, "report.html"})
+#: the 2x2 tiled preview of every material the package writes (capture, generate, edit)
+TILED_FILE = "tiled_2x2.png"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -134,22 +133,6 @@ def plot_losses(history: Sequence[dict], path: str | os.PathLike, width: int = 7
     with atomic_path(path) as tmp:
         img.save(tmp, format="PNG")
     return path
-
-
-# ------------------------------------------------------------------------------------------------
-# versions, JSON
-# ------------------------------------------------------------------------------------------------
-def versions() -> dict:
-    """Versions of the packages a capture depends on (read from the installed metadata)."""
-    from importlib import metadata
-
-    out = {"python": platform.python_version()}
-    for pkg in ("tilegen_mi", "torch", "mitsuba", "drjit", "numpy", "pillow"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
-    return out
 
 
 def run_record(result, inputs: Optional[dict] = None, command: Optional[list] = None,
@@ -262,124 +245,91 @@ The captured maps are in <a href="material/">material/</a>; all numbers are in <
 # ------------------------------------------------------------------------------------------------
 # the folder
 # ------------------------------------------------------------------------------------------------
-def guard_out(out_dir: str | os.PathLike) -> None:
-    """Refuse an output folder that :func:`write_outputs` must not replace (call it before a long capture).
-
-    Raises:
-        InputError: ``out_dir`` is a link or a file, or a non-empty folder that is not a capture output.
-    """
-    out_dir = Path(out_dir)
-    if out_dir.is_symlink() or (out_dir.exists() and not out_dir.is_dir()):
-        raise InputError(f"{out_dir}: exists and is not a folder; choose another --out")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / RUN_FILE).is_file():
-        raise InputError(f"{out_dir}: a non-empty folder that is not a capture output (no {RUN_FILE}); "
-                         f"refusing to replace it. Choose a new or empty --out folder.")
-
-
-def write_outputs(result, out_dir: str | os.PathLike, inputs: Optional[dict] = None, tiled: bool = True,
+def write_capture(result, folder: str | os.PathLike, inputs: Optional[dict] = None, tiled: bool = True,
                   tiled_res: int = 512, tiled_spp: int = 16, command: Optional[list] = None,
                   extra: Optional[dict] = None, extra_materials: Optional[dict] = None,
-                  extra_images: Optional[dict] = None) -> Path:
-    """Write the capture folder (see the module docstring) atomically and return its path.
+                  extra_images: Optional[dict] = None) -> dict:
+    """Write the capture folder's files (see the module docstring) into ``folder`` (an empty folder, the
+    temporary side of an :class:`~tilegen_mi.output.OutputFolder` swap) and return the ``run.json`` record.
 
     Args:
         result: a :class:`~tilegen_mi.capture.options.CaptureResult`.
-        out_dir: target folder; an existing capture folder (one with ``run.json``) is replaced once the new
-            one is complete; any other non-empty folder is refused.
         inputs: photo/pattern provenance for ``run.json``.
-        tiled: render ``tiled.png`` (2x2, Mitsuba preview scene).
+        tiled: render ``tiled_2x2.png`` (2x2, Mitsuba preview scene).
         tiled_res, tiled_spp: resolution and samples of the tiled render.
         extra_materials: ``{folder name: Material}`` also saved (e.g. a ground truth).
         extra_images: ``{file name: (1, C, H, W) display image}`` also saved and shown in the report.
-
-    Raises:
-        InputError: an unsafe ``out_dir`` (see :func:`guard_out`).
     """
     import time
 
     from ..maps import save_image, save_material
 
-    out_dir = Path(out_dir)
-    guard_out(out_dir)
+    tmp = Path(folder)
     t0 = time.perf_counter()
     record = run_record(result, inputs, command, extra)
     files: dict[str, str] = {}
-    with atomic_path(out_dir, owned=CAPTURE_FILES | set(extra_materials or {}) | set(extra_images or {})) as tmp:
-        tmp.mkdir()
-        mat = result.material
-        save_material(mat, tmp / "material", extra_meta={"capture": {
-            "method": result.options.method, "init": result.options.init, "steps": result.options.steps,
-            "light_scale": result.light_scale, "photo": (inputs or {}).get("photo"),
-            "pattern": (inputs or {}).get("pattern")}})
-        for k in ("albedo", "height", "roughness", "metallic", "normal"):
-            if (tmp / "material" / f"{k}.png").is_file():
-                files[k] = f"material/{k}.png"
-        if result.latent is not None:  # the editable latent (tilegen edit), see capture/latent.py
-            from .latent import LATENT_FILE, save_capture_latent
+    mat = result.material
+    save_material(mat, tmp / "material", extra_meta={"capture": {
+        "method": result.options.method, "init": result.options.init, "steps": result.options.steps,
+        "light_scale": result.light_scale, "photo": (inputs or {}).get("photo"),
+        "pattern": (inputs or {}).get("pattern")}})
+    for k in ("albedo", "height", "roughness", "metallic", "normal"):
+        if (tmp / "material" / f"{k}.png").is_file():
+            files[k] = f"material/{k}.png"
+    if result.latent is not None:  # the editable latent (tilegen edit), see capture/latent.py
+        from .latent import LATENT_FILE, save_capture_latent
 
-            save_capture_latent(tmp / LATENT_FILE, result, inputs)
-            record["latent"] = LATENT_FILE
-        save_image(tmp / "target.png", result.target)
-        files["target"] = "target.png"
-        if result.pattern is not None:
-            save_image(tmp / "pattern.png", result.pattern)
-            files["pattern"] = "pattern.png"
-        save_image(tmp / "render.png", tonemap(result.render))
-        files["render"] = "render.png"
-        if tiled:
-            from ..render import render_tiled
+        save_capture_latent(tmp / LATENT_FILE, result, inputs)
+        record["latent"] = LATENT_FILE
+    save_image(tmp / "target.png", result.target)
+    files["target"] = "target.png"
+    if result.pattern is not None:
+        save_image(tmp / "pattern.png", result.pattern)
+        files["pattern"] = "pattern.png"
+    save_image(tmp / "render.png", tonemap(result.render))
+    files["render"] = "render.png"
+    if tiled:
+        from ..render import render_tiled
 
-            t1 = time.perf_counter()
-            img = render_tiled(mat, n=2, res=tiled_res, spp=tiled_spp, light_scale=result.light_scale)
-            save_image(tmp / "tiled.png", tonemap(img))
-            files["tiled"] = "tiled.png"
-            record["timings"]["tiled_render"] = time.perf_counter() - t1
-        for name, m in (extra_materials or {}).items():
-            save_material(m, tmp / name)
-        for name, im in (extra_images or {}).items():
-            save_image(tmp / name, im)
-            files[f"extra:{name}"] = name
-        plot_losses(result.history, tmp / "loss.png")
-        files["loss"] = "loss.png"
-        record["timings"]["write"] = time.perf_counter() - t0
-        record["files"] = files
-        (tmp / RUN_FILE).write_text(json.dumps(record, indent=1, default=_json_default) + "\n")
-        (tmp / "report.html").write_text(report_html(record, files))
-    return out_dir
+        t1 = time.perf_counter()
+        img = render_tiled(mat, n=2, res=tiled_res, spp=tiled_spp, light_scale=result.light_scale)
+        save_image(tmp / TILED_FILE, tonemap(img))
+        files["tiled"] = TILED_FILE
+        record["timings"]["tiled_render"] = time.perf_counter() - t1
+    for name, m in (extra_materials or {}).items():
+        save_material(m, tmp / name)
+    for name, im in (extra_images or {}).items():
+        save_image(tmp / name, im)
+        files[f"extra:{name}"] = name
+    plot_losses(result.history, tmp / "loss.png")
+    files["loss"] = "loss.png"
+    record["timings"]["write"] = time.perf_counter() - t0
+    record["files"] = files
+    finish_capture(tmp, record)
+    return record
 
 
-def _json_default(o):
-    if isinstance(o, torch.Tensor):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+def finish_capture(folder: str | os.PathLike, record: dict) -> None:
+    """(Re)write ``run.json`` and ``report.html`` of a capture folder from ``record``."""
+    folder = Path(folder)
+    (folder / RUN_FILE).write_text(json.dumps(record, indent=1, default=json_default) + "\n")
+    (folder / "report.html").write_text(report_html(record, record.get("files", {})))
 
 
-def contact_sheet(images: Sequence[torch.Tensor], labels: Sequence[str], path: str | os.PathLike,
-                  cell: int = 160, title: str | None = None) -> Path:
-    """A one-row PNG of display images (each (1, C, H, W) in [0, 1]) with labels, written atomically."""
-    from PIL import Image, ImageDraw, ImageFont
-    import numpy as np
+def write_outputs(result, out_dir: str | os.PathLike, **kw) -> Path:
+    """A capture folder at ``out_dir`` in one atomic swap (:class:`~tilegen_mi.output.OutputFolder`, kind
+    ``capture``): :func:`write_capture` into the new folder; the previous capture folder, if any, is replaced
+    only once the new one is complete (the user's own files in it are kept). ``kw`` as :func:`write_capture`.
 
-    font = ImageFont.load_default()
-    top = 16 if title else 0
-    sheet = Image.new("RGB", (cell * len(images), cell + 14 + top), "white")
-    d = ImageDraw.Draw(sheet)
-    if title:
-        d.text((4, 2), title, fill=(30, 30, 30), font=font)
-    for i, (im, lab) in enumerate(zip(images, labels)):
-        t = im.detach().float().clamp(0, 1)[0]
-        if t.shape[0] == 1:
-            t = t.repeat(3, 1, 1)
-        a = (t.permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
-        tile = Image.fromarray(a).resize((cell, cell), Image.LANCZOS)
-        sheet.paste(tile, (i * cell, top))
-        d.text((i * cell + 3, top + cell + 1), lab, fill=(30, 30, 30), font=font)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        sheet.save(tmp, format="PNG", optimize=True)
-    return path
+    Raises:
+        OutputError: ``out_dir`` is unsafe (a file, a link, another command's folder) or cannot be written.
+    """
+    owned = set((kw.get("extra_materials") or {})) | set((kw.get("extra_images") or {}))
+    out = OutputFolder(out_dir, "capture", extra_owned=frozenset(owned)).check()
+    with out.write() as tmp:
+        write_capture(result, tmp, **kw)
+    return out.path
 
 
-__all__ = ["write_outputs", "plot_losses", "report_html", "run_record", "versions", "contact_sheet", "RUN_FILE"]
+__all__ = ["write_capture", "write_outputs", "finish_capture", "plot_losses", "report_html", "run_record", "RUN_FILE",
+           "TILED_FILE"]

@@ -102,7 +102,7 @@ def view_from_scene(path: str | os.PathLike, name: Optional[str] = None, **scene
     Raises:
         InputFileNotFound: no such file. SceneError: the scene cannot be loaded or has no sensor.
     """
-    from ..backend import mitsuba
+    from ..system.backend import mitsuba
     from ..render import mitsuba as _mr  # noqa: F401  (registers lambert_ggx)
 
     p = Path(path)

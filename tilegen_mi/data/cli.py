@@ -16,8 +16,9 @@ import time
 from pathlib import Path
 
 from ..classes import get_class, height_scale_for
-from ..errors import InputError, OutputError
-from ..util import check_output_dir, check_threads
+from ..errors import InputError
+from ..output import OutputFolder
+from ..checks import check_threads
 
 __all__ = ["add_arguments", "run", "contact_sheet", "write_dataset"]
 
@@ -61,11 +62,12 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
                   augment: bool = False, sheet_count: int = 6, sheet: bool = True, resume: bool = False,
                   chunk: int = 16, sheet_cell: int = 128) -> dict:
     """Write ``count`` samples to ``out`` (see the module doc); returns the final manifest."""
-    import json
 
     import torch
 
-    from ..util import progress, write_json
+    from ..progress import progress
+
+    from ..jsonio import write_json
     from .augment import augment as _augment
     from .dataset import SAMPLE_SUFFIX, item_seed, write_sample
     from .sampling import sample_dict, sample_generator
@@ -77,11 +79,8 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
         raise InputError(f"--res must be >= 16, got {res}")
     if pattern_mode == "color" and cls != "tile":
         raise InputError("--pattern color is only defined for the tile class")
-    out = check_output_dir(out, "--out", marker="manifest.json", kind="dataset")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"--out {out}: cannot create the folder ({e.strerror or e}); choose another --out") from e
+    folder = OutputFolder(out, "dataset").check()
+    out = folder.ensure()  # a run folder: samples are written one by one (atomically), the manifest per chunk
     man_path = out / "manifest.json"
     settings = {"class": cls, "res": res, "seed": seed, "pattern_mode": pattern_mode, "augment": augment,
                 "generator": "tilegen_mi.data.materials", "version": __version__,
@@ -161,7 +160,7 @@ def run(args) -> int:
     import torch
 
     check_threads(args.threads)
-    check_output_dir(args.out, "--out", marker="manifest.json", kind="dataset")
+    OutputFolder(args.out, "dataset").check()  # before any work
     torch.set_num_threads(args.threads)
     man = write_dataset(args.cls, args.count, args.res, args.seed, args.out, pattern_mode=args.pattern,
                         augment=args.augment, sheet_count=args.sheet_count, sheet=not args.no_sheet,

@@ -15,6 +15,7 @@ from torch.utils.data import Dataset
 
 from ..classes import CLASSES, CONDITIONAL_CLASSES, height_scale_for
 from ..errors import InputError, InputFileNotFound
+from ..jsonio import json_default
 from .augment import augment as augment_sample
 from .sampling import sample_batch, sample_generator
 
@@ -78,12 +79,12 @@ class ProceduralDataset(Dataset):
 
 def write_sample(path: Path, maps: torch.Tensor, pattern: torch.Tensor | None, meta: dict) -> None:
     """Write one sample as an ``.npz`` (float16 maps/pattern in [0, 1] + JSON metadata), atomically."""
-    from ..util import atomic_path
+    from ..atomic import atomic_path
 
     arrays = {"maps": maps.detach().cpu().numpy().astype(np.float16)}
     if pattern is not None:
         arrays["pattern"] = pattern.detach().cpu().numpy().astype(np.float16)
-    arrays["meta"] = np.frombuffer(json.dumps(meta, default=str).encode(), dtype=np.uint8)
+    arrays["meta"] = np.frombuffer(json.dumps(meta, default=json_default).encode(), dtype=np.uint8)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez_compressed(f, **arrays)

@@ -9,7 +9,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .common import FORMATS, Staging, check_formats, check_out_dir, check_tile, open_source
+from ..output import OutputFolder
+from .common import FORMATS, check_export_formats, check_formats, check_tile, open_source
 
 
 def _writers():
@@ -28,7 +29,8 @@ def export_material(material_dir: str | os.PathLike, formats="all", out_dir: str
     Args:
         material_dir: a folder written by ``save_material`` (``tilegen generate`` / ``tilegen capture``).
         formats: ``'all'``, one of :data:`FORMATS`, or a list of them.
-        out_dir: output folder (created if missing; existing files of the same names are replaced).
+        out_dir: output folder (created if missing; replaced in one atomic swap in which files of the same
+            names are new and every other file of the folder is kept).
         tile: repeat the material ``tile`` x ``tile`` times over the plane (texture coordinates).
 
     Returns:
@@ -40,14 +42,13 @@ def export_material(material_dir: str | os.PathLike, formats="all", out_dir: str
     """
     fmts = check_formats(formats)
     tile = check_tile(tile)
-    out = check_out_dir(out_dir)
     source = open_source(material_dir)
-    check_out_dir(out, source)
+    out = OutputFolder(out_dir, "export", protect=(source.path,)).check()
     writers = _writers()
     written = {}
-    with Staging(out) as tmp:
+    with out.write() as tmp:  # one swap; files of the folder that this export does not write are kept
         for f in fmts:
-            written[f] = out / writers[f](source, tmp, tile).relative_to(tmp)
+            written[f] = out.path / writers[f](source, tmp, tile).relative_to(tmp)
     return written
 
 
@@ -71,4 +72,5 @@ def export_mitsuba(material_dir, out_dir, tile: int = 1) -> Path:
     return export_material(material_dir, ["mitsuba"], out_dir, tile)["mitsuba"]
 
 
-__all__ = ["export_material", "export_gltf", "export_mtlx", "export_usd", "export_mitsuba", "FORMATS"]
+__all__ = ["export_material", "export_gltf", "export_mtlx", "export_usd", "export_mitsuba", "FORMATS",
+           "check_export_formats"]

@@ -22,8 +22,6 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from . import export_material
-    from ..util import check_output_dir  # before any work: the output folder can be written
-    check_output_dir(args.out, "--out")
 
     written = export_material(args.material, args.format, args.out, args.tile)
     for fmt, path in written.items():

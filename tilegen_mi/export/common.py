@@ -14,11 +14,10 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import InputError, InputFileNotFound, OutputError
+from ..errors import InputError, InputFileNotFound
 from ..maps.io import MAP_FILES, META_FILE, PLANE_SIZE, is_material_dir, load_material, read_material_info
 
 FORMATS = ("gltf", "mtlx", "usd", "mitsuba")
@@ -104,29 +103,6 @@ def check_tile(tile) -> int:
     return n
 
 
-def check_out_dir(out_dir: str | os.PathLike, source: Source | None = None) -> Path:
-    """Refuse output paths that cannot hold the export, before anything is written.
-
-    Raises:
-        OutputError: the path (or a parent) is a file, it is the material folder itself, or it is not writable.
-    """
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is a file; pass a folder for --out (it is created if missing).")
-    for parent in out.absolute().parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise OutputError(f"{parent}: is a file, so {out} cannot be created; choose another --out.")
-            break
-    if source is not None and out.exists() and out.resolve() == source.path:
-        raise OutputError(f"{out}: is the material folder itself; choose another --out so the material "
-                          f"stays untouched.")
-    probe = out if out.exists() else next((p for p in out.absolute().parents if p.exists()), None)
-    if probe is not None and not os.access(probe, os.W_OK | os.X_OK):
-        raise OutputError(f"{probe}: not writable; choose a writable --out folder.")
-    return out
-
-
 def relief_depth(source: Source, tile: int = 1) -> float:
     """Scene units (plane side :data:`PLANE_SIZE`) spanned by height 0..1 with ``tile`` repeats.
 
@@ -208,45 +184,6 @@ def plane_quad(tile: int, v_down: bool):
     return pos, uv, idx
 
 
-class Staging:
-    """Write files into a temporary sibling of ``out_dir``; :meth:`commit` moves each one in atomically.
-
-    An exception inside the ``with`` block leaves ``out_dir`` as it was (nothing half-written).
-    """
-
-    def __init__(self, out_dir: Path):
-        self.out_dir = Path(out_dir)
-
-    def __enter__(self) -> Path:
-        parent = self.out_dir.absolute().parent
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.out_dir.name}.", suffix=".tmp", dir=parent))
-        except OSError as e:
-            raise OutputError(f"{self.out_dir}: cannot be created ({e.strerror}); choose a writable --out.") from None
-        return self._tmp
-
-    def __exit__(self, exc_type, exc, tb):
-        try:
-            if exc_type is None:
-                self.commit()
-        finally:
-            shutil.rmtree(self._tmp, ignore_errors=True)
-        return False
-
-    def commit(self) -> None:
-        try:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            for f in sorted(self._tmp.rglob("*")):
-                if f.is_dir():
-                    continue
-                dst = self.out_dir / f.relative_to(self._tmp)
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(f, dst)
-        except OSError as e:
-            raise OutputError(f"{self.out_dir}: cannot write the export ({e.strerror}); choose another --out.") from None
-
-
 def require(module: str, package: str):
     """Import an optional dependency, or raise an InputError that names the pip package to install."""
     import importlib
@@ -258,5 +195,26 @@ def require(module: str, package: str):
                          f"pip install {package}  (or pip install 'tilegen_mi[export]')") from None
 
 
-__all__ = ["FORMATS", "TEXTURES", "Source", "open_source", "check_formats", "check_tile", "check_out_dir",
-           "relief_depth", "height_extra", "write_textures", "plane_quad", "Staging", "require", "safe_name"]
+__all__ = ["FORMATS", "TEXTURES", "Source", "open_source", "check_formats", "check_tile", "check_export_formats",
+           "relief_depth", "height_extra", "write_textures", "plane_quad", "require", "safe_name"]
+
+
+def check_export_formats(spec) -> list[str]:
+    """``--export`` value -> list of formats (``gltf|mtlx|usd|mitsuba|all`` or a comma list); [] for None."""
+    if not spec:
+        return []
+    try:
+        fmts = list(check_formats(spec))
+    except InputError as e:
+        raise InputError(f"--export {spec}: {e}") from None
+    import importlib.util
+
+    for fmt in fmts:  # the optional packages, checked now rather than after the work
+        module, package = _EXPORT_NEEDS.get(fmt, (None, None))
+        if module and importlib.util.find_spec(module) is None:
+            raise InputError(f"--export {fmt} needs the Python package {package!r}: pip install {package} (or "
+                             f"pip install 'tilegen_mi[export]'), or choose another format")
+    return fmts
+
+
+_EXPORT_NEEDS = {"gltf": ("pygltflib", "pygltflib"), "mtlx": ("MaterialX", "materialx"), "usd": ("pxr", "usd-core")}

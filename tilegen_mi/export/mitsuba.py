@@ -43,7 +43,7 @@ def standalone_scene(title: str, res: int, tile: int, file: str = "scene.xml") -
     import xml.etree.ElementTree as ET
 
     from .. import __version__
-    from ..util import scenes_dir
+    from ..paths import scenes_dir
 
     d = scenes_dir()
     flash = ET.parse(d / "flash.xml").getroot()

@@ -7,7 +7,7 @@ Every argument is passed through unchanged, e.g.::
     tilegen mitsuba -m llvm_ad_rgb scenes/flash.xml -Dbsdf=principled -Dtexdir=$PWD/out/mat0_export -o f.exr
 
 The child gets ``DRJIT_LIBLLVM_PATH`` and loads the library's runtime (the ``karellen-llvm-core`` libc++)
-before Dr.Jit starts, as :func:`tilegen_mi._llvm.ensure_llvm` does in this process, and ``-a <shipped scene
+before Dr.Jit starts, as :func:`tilegen_mi.system.llvm.ensure_llvm` does in this process, and ``-a <shipped scene
 folder>``, so includes such as ``bsdfs/principled.xml`` of a copied ``flash.xml`` resolve from any directory.
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ import os
 import subprocess
 import sys
 
-# Preload the LLVM runtime (RTLD_LOCAL, as _llvm does) and hand over to Mitsuba's own command line.
+# Preload the LLVM runtime (RTLD_LOCAL, as system.llvm does) and hand over to Mitsuba's own command line.
 _BOOT = ("import ctypes, sys\n"
          "for lib in [p for p in sys.argv[1].split(':') if p]:\n"
          "    ctypes.CDLL(lib, mode=ctypes.RTLD_LOCAL)\n"
@@ -36,12 +36,12 @@ def add_arguments(p) -> None:
 
 def command(args: list[str]) -> tuple[list[str], dict]:
     """The child command line and environment that run ``mitsuba ARGS`` with the chosen LLVM."""
-    from .._llvm import ensure_llvm
+    from ..system.llvm import ensure_llvm
 
     choice = ensure_llvm()
     env = dict(os.environ)
     env["DRJIT_LIBLLVM_PATH"] = choice.path
-    from ..util import scenes_dir
+    from ..paths import scenes_dir
 
     # the shipped scene folder joins the search path, so scenes/*.xml copied anywhere find bsdfs/, lights/, textures/
     return [sys.executable, "-c", _BOOT, ":".join(choice.preload), "-a", str(scenes_dir()), *args], env

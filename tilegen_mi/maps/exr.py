@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..util import atomic_path
+from ..atomic import atomic_path
 from .files import bad_file, check_file
 
 __all__ = ["EXR_MAGIC", "read_exr", "write_exr", "image_channels", "is_exr"]

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from ..errors import InputError, InputFileNotFound
-from ..util import atomic_path
+from ..atomic import atomic_path
 from .color import tonemap
 from .exr import EXR_MAGIC, image_channels, is_exr, read_exr, write_exr
 from .files import bad_file, check_file

@@ -16,7 +16,7 @@ A material folder written by :func:`save_material` holds:
 ===============  =====================================================================================
 
 The folder is written into a temporary sibling and swapped in at the end (under a lock, see
-:func:`tilegen_mi.util.atomic_path`), so an interrupted save leaves no half-written folder, an existing folder
+:func:`tilegen_mi.atomic.atomic_path`), so an interrupted save leaves no half-written folder, an existing folder
 stays intact until the new one is complete, and files of the user's own in it are kept. :func:`load_material`
 checks ``material.json`` field types, the height scale (finite, in [0, 1e4]) and every map (one size, finite,
 in [0, 1]), naming the file and field.
@@ -34,7 +34,9 @@ import torch
 
 from ..classes import CLASSES
 from ..errors import InputError, InputFileNotFound
-from ..util import atomic_path, progress
+from ..atomic import atomic_path
+from ..jsonio import plain
+from ..progress import progress
 from .color import linear_to_srgb, srgb_to_linear
 from .exr import read_exr, write_exr
 from .images import load_image, quantize
@@ -52,25 +54,6 @@ OWNED_FILES = frozenset(MAP_FILES.values()) | {EXR_FILE, META_FILE}
 #: Side of the square plane the paper's flash renderer (and the flash scene) maps one tile onto.
 PLANE_SIZE = 4.0
 DEFAULT_HEIGHT_SCALE = 10.0
-
-
-def _plain(x):
-    """JSON-friendly copy of provenance values (tensors/arrays to lists, paths to str)."""
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, torch.Tensor):
-        return x.detach().cpu().tolist() if x.numel() != 1 else x.detach().cpu().item()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, Path):
-        return str(x)
-    if x is None or isinstance(x, (str, int, float, bool)):
-        return x
-    return repr(x)
 
 
 def _scalar_scale(material: Material) -> float:
@@ -114,8 +97,8 @@ def material_info(material: Material, normal_convention: str = "gl", extra_meta:
     chans = ["albedo.R", "albedo.G", "albedo.B", "height", "roughness"]
     chans += ["metallic"] if material.metallic is not None else []
     chans += ["normal.X", "normal.Y", "normal.Z"]
-    meta = _plain(dict(material.meta or {}))
-    meta.update(_plain(dict(extra_meta or {})))
+    meta = plain(dict(material.meta or {}))
+    meta.update(plain(dict(extra_meta or {})))
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,

@@ -5,6 +5,9 @@ Public API:
     TileDiscriminator, DiscriminatorConfig: the residual discriminator.
     load_generator(class_name_or_path) -> (G, meta): shipped weights by class name, no download.
     save_generator(path, G, extra=None): write a generator file (safetensors + JSON).
+
+Modules: :mod:`.ops` (tileable ops), :mod:`.generator`, :mod:`.phase` (phase alignment),
+:mod:`.discriminator`, :mod:`.checkpoint`, :mod:`.tiled` (tiled synthesis), :mod:`.memory` (its memory model).
 """
 from .checkpoint import load_generator, load_model, save_generator
 from .discriminator import DiscriminatorConfig, TileDiscriminator

@@ -8,7 +8,7 @@ Two formats:
 * **Training checkpoint** ``checkpoint.safetensors`` (+ ``checkpoint.json``): G, G_ema, D, both Adam states,
   and the RNG states (torch, the training generator, numpy, python) needed to resume bit-exactly.
 
-All writes are atomic (:func:`tilegen_mi.util.atomic_path`).
+All writes are atomic (:func:`tilegen_mi.atomic.atomic_path`).
 """
 from __future__ import annotations
 
@@ -20,7 +20,9 @@ from typing import Any
 import torch
 
 from ..errors import InputError, InputFileNotFound
-from ..util import atomic_path, weights_dir, write_json
+from ..atomic import atomic_path
+from ..paths import weights_dir
+from ..jsonio import json_default, write_json
 
 META_KEY = "tilegen"
 FORMAT = "tilegen_mi.generator.v1"
@@ -36,7 +38,7 @@ def save_tensors(path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta
     path = Path(path)
     clean = {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}
     with atomic_path(path) as tmp:
-        save_file(clean, str(tmp), metadata={META_KEY: json.dumps(meta, default=_jsonable)})
+        save_file(clean, str(tmp), metadata={META_KEY: json.dumps(meta, default=json_default)})
         os.chmod(tmp, 0o644)
     write_json(path.with_suffix(".json"), meta)
 
@@ -65,14 +67,6 @@ def load_tensors(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict
     elif path.with_suffix(".json").is_file():
         meta = json.loads(path.with_suffix(".json").read_text())
     return out, meta
-
-
-def _jsonable(o):
-    if isinstance(o, Path):
-        return str(o)
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def prefixed(prefix: str, sd: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -173,27 +167,43 @@ def generator_from_tensors(tensors: dict, meta: dict, source: str = "checkpoint"
     return G.eval().requires_grad_(False)
 
 
+def _is_path(name: str) -> bool:
+    """Whether a model argument names a path (it has a path separator or a ``.safetensors`` suffix) rather than
+    a shipped model (a bare class name)."""
+    return "/" in name or os.sep in name or name.endswith(".safetensors") or os.path.isabs(name)
+
+
 def resolve_generator_path(name_or_path: str | os.PathLike) -> Path:
-    """Class name -> ``weights_dir()/<name>.safetensors``; a file path is used as is; a run folder resolves
-    to its ``G_ema.safetensors`` (or ``checkpoint.safetensors``)."""
-    p = Path(name_or_path)
-    if p.is_dir():
-        for cand in ("G_ema.safetensors", "checkpoint.safetensors"):
-            if (p / cand).is_file():
-                return p / cand
-        raise InputFileNotFound(f"{p}: folder has no G_ema.safetensors or checkpoint.safetensors; pass a training run "
-                                f"folder, a generator file or a class name")
-    if p.suffix == ".safetensors" or p.exists() or os.sep in str(name_or_path):
+    """The one rule that turns a model argument into a file.
+
+    * A bare name (no path separator, no ``.safetensors``) is a shipped model:
+      ``weights_dir()/<name>.safetensors``. A folder or file of that name in the working directory is never
+      picked up (write ``./stone`` to mean it).
+    * A path to a file is used as is; a run folder resolves to its ``G_ema.safetensors`` (or
+      ``checkpoint.safetensors``).
+
+    Raises:
+        InputFileNotFound: naming what is missing and how to get it.
+    """
+    if isinstance(name_or_path, Path) or _is_path(str(name_or_path)):
+        p = Path(name_or_path)
+        if p.is_dir():
+            for cand in ("G_ema.safetensors", "checkpoint.safetensors"):
+                if (p / cand).is_file():
+                    return p / cand
+            raise InputFileNotFound(f"{p}: folder has no G_ema.safetensors or checkpoint.safetensors; pass a "
+                                    f"training run folder, a generator file or a class name")
         if not p.is_file():
             raise InputFileNotFound(f"{p}: no such generator file; check the path or pass a class name")
         return p
-    cand = weights_dir() / f"{name_or_path}.safetensors"
+    name = str(name_or_path)
+    cand = weights_dir() / f"{name}.safetensors"
     if not cand.is_file():
         have = sorted(q.stem for q in weights_dir().glob("*.safetensors")) if weights_dir().is_dir() else []
         raise InputFileNotFound(
-            f"no shipped generator for {name_or_path!r}: {cand} is missing (available: {have or 'none'}); "
-            f"train one with `tilegen train {name_or_path} --procedural --out runs/{name_or_path}`, ship it with "
-            f"`tilegen train {name_or_path} --out runs/{name_or_path} --export`, or pass a file path")
+            f"no shipped generator {name!r}: {cand} is missing (shipped: {have or 'none'}); pass a class name, "
+            f"a path such as ./{name}/ or a .safetensors file (or --generator PATH), train one with `tilegen train {name} --procedural "
+            f"--out runs/{name}`, or reinstall tilegen_mi (`tilegen doctor` checks the weights)")
     return cand
 
 
@@ -265,26 +275,30 @@ def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | N
     return Path(out_path)
 
 
-def load_model(name: str, generator: str | None = None):
-    """The generator for ``tilegen generate/capture/edit``: ``generator`` (a path) when given; ``name`` as a
-    path only when it contains a path separator or ends in ``.safetensors``; otherwise the shipped model of
-    class ``name`` (so a folder named like a class in the working directory is never picked up).
+def load_model(name: str, generator: str | os.PathLike | None = None):
+    """The generator of every command and of :func:`tilegen_mi.capture.capture`: the one model resolver.
+
+    Args:
+        name: a class name (the shipped model, see :func:`resolve_generator_path`) or a model path.
+        generator: an explicit generator (``--generator``): a file, a run folder, or a folder holding one
+            model per class (``<name>.safetensors``, ``<name>/G_ema.safetensors`` or a run folder ``<name>/``).
 
     Returns:
-        (G, meta) as :func:`tilegen_mi.nets.load_generator`; ``G.source["name"]`` is ``name`` for shipped models.
+        (G, meta) as :func:`load_generator`; ``G.source["name"]`` is ``name``.
     """
+    target = name
+    if generator:
+        g = Path(generator)
+        target = g
+        if g.is_dir() and not any((g / c).is_file() for c in ("G_ema.safetensors", "checkpoint.safetensors")):
+            inside = [g / f"{name}.safetensors", g / name]
+            found = next((c for c in inside if c.exists()), None)
+            if found is None:
+                raise InputFileNotFound(f"{g}: no generator for {name!r} ({name}.safetensors, {name}/G_ema.safetensors "
+                                        f"or a run folder {name}/); pass a generator file or run folder")
+            target = found
     try:
-        if generator:
-            return load_generator(generator)
-        if "/" in name or os.sep in name or name.endswith(".safetensors"):
-            return load_generator(name)
-        path = weights_dir() / f"{name}.safetensors"
-        if not path.is_file():
-            have = sorted(q.stem for q in weights_dir().glob("*.safetensors")) if weights_dir().is_dir() else []
-            raise InputFileNotFound(f"no shipped model {name!r}: {path} is missing (shipped: {have or 'none'}); "
-                                    f"pass a class name, a path such as ./{name}/ or --generator PATH, or "
-                                    f"reinstall tilegen_mi (`tilegen doctor` checks the weights)")
-        G, meta = load_generator(path)
+        G, meta = load_generator(target)
     except InputFileNotFound:
         raise
     except FileNotFoundError as e:

@@ -26,10 +26,9 @@ The network is fully convolutional: a pattern (or requested ``size``) k times la
 larger with the same feature size in pixels. It is exactly periodic for any input size that is a multiple
 of the total stride. The network is shift-equivariant for shifts that are multiples of the total stride s
 (the encoder's stride-2 steps see a shift by a non-multiple as a different sub-pixel phase). Conditional
-models close that gap with **phase alignment** (``phase_align``, in the spirit of adaptive polyphase
-sampling): a shift-covariant canonical phase in [0, s)^2 is computed from the pattern, the pattern and the
-(full-resolution) noise are rolled to phase 0, the network runs, and the maps are rolled back. Because the
-phase moves with the pattern, G(roll(p, r), roll(noise, r)) == roll(G(p, noise), r) for every integer r.
+models close that gap with **phase alignment** (``phase_align``, :mod:`tilegen_mi.nets.phase`): pattern and
+noise are rolled to a canonical phase computed from the pattern, the network runs, and the maps are rolled
+back, so G(roll(p, r), roll(noise, r)) == roll(G(p, noise), r) for every integer r.
 """
 from __future__ import annotations
 
@@ -43,6 +42,7 @@ import torch.nn as nn
 
 from .ops import (CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps,
                   upsample2x)
+from .phase import align_inputs, broadcast_phase, canonical_phase, unalign
 from ..errors import InputError
 from ..periodic import shift_periodic
 
@@ -290,61 +290,10 @@ class TileGenerator(nn.Module):
         return bool(self.cfg.conditional and self.cfg.phase_align)
 
     def pattern_phase(self, pattern: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
-        """Canonical sub-stride phase of each pattern, covariant with circular shifts.
-
-        The pattern is filtered with a fixed pseudo-random 5x5 kernel (circularly, in float64), squared, and
-        folded onto the ``s x s`` torus of the encoder stride ``s`` (sum over all pixels with the same
-        coordinates mod ``s``); the phase is the arg-max of the folded map. Rolling a pattern by (dy, dx)
-        rolls the folded map by the same amount, so its phase moves by (dy, dx) mod s: aligning every
-        pattern to phase 0 before the encoder and rolling the maps back afterwards makes the generator
-        exactly equivariant to all integer shifts (the network itself is equivariant to multiples of s).
-
-        A pattern with a translational symmetry finer than ``s`` (a running bond whose half-brick offset is
-        not a multiple of s, a constant pattern) has several maxima. Ties (within 1e-9 relative) are broken
-        by the folded ``noise`` field when it is given (the generator passes its first full-resolution noise
-        map), which keeps the phase covariant under a joint shift of pattern and noise; without noise the
-        first maximum is taken and such patterns are exact only for multiples of s.
-
-        Args:
-            pattern: (B, 1, H, W) in [0, 1], H and W multiples of ``cfg.total_stride``.
-            noise: optional (B or 1, 1, H, W) tie-breaking field.
-
-        Returns:
-            (B, 2) int64 tensor (phase_y, phase_x) in [0, s).
-        """
-        s = self.cfg.total_stride
-        b, _, h, w = pattern.shape
-
-        def fold(x):
-            return x.reshape(x.shape[0], h // s, s, w // s, s).sum(dim=(1, 3)).reshape(x.shape[0], s * s)
-
-        with torch.no_grad():
-            g = torch.Generator().manual_seed(20240517)
-            k = torch.randn(1, 1, 5, 5, generator=g, dtype=torch.float64).to(pattern.device)
-            x = pattern.detach().to(torch.float64) * 2.0 - 1.0
-            # circular 5x5 correlation as 25 rolled multiply-adds: every pixel sums the same terms in the same
-            # order, so the result is exactly covariant with rolls (and ~20x faster than a float64 conv2d)
-            r = torch.zeros_like(x)
-            for a in range(5):
-                for c in range(5):
-                    r += k[0, 0, a, c] * torch.roll(x, (2 - a, 2 - c), dims=(2, 3))
-            score = fold(r.square())
-            if noise is not None:
-                top = score.max(dim=1, keepdim=True).values
-                tied = score >= top - 1e-9 * top.abs().clamp_min(1e-30)
-                tie_break = fold(noise.detach().to(torch.float64)[:, :1]).expand(b, -1)
-                score = torch.where(tied, tie_break, torch.full_like(tie_break, -float("inf")))
-            idx = score.argmax(dim=1)
-        return torch.stack([idx // s, idx % s], dim=1)
-
-    @staticmethod
-    def _roll_each(x: torch.Tensor, phase: torch.Tensor, sign: int) -> torch.Tensor:
-        """Roll sample i of (B, C, H, W) by ``sign * phase[i]`` (same sign convention as ``torch.roll``)."""
-        if x.shape[0] == 1 and phase.shape[0] > 1:
-            x = x.expand(phase.shape[0], -1, -1, -1)
-        rows = [torch.roll(x[i:i + 1], (sign * int(phase[i, 0]), sign * int(phase[i, 1])), dims=(2, 3))
-                for i in range(phase.shape[0])]
-        return rows[0] if len(rows) == 1 else torch.cat(rows, 0)
+        """Canonical sub-stride phase (B, 2) int64 in [0, s) of each pattern (B, 1, H, W), covariant with
+        circular shifts, ties broken by the optional ``noise`` field: :func:`tilegen_mi.nets.phase.canonical_phase`
+        with ``s = cfg.total_stride``."""
+        return canonical_phase(pattern, self.cfg.total_stride, noise)
 
     def start_grid(self, pattern: torch.Tensor | None, batch: int, size, noise0=None,
                    offset: tuple[int, int] | None = None) -> torch.Tensor:
@@ -427,12 +376,7 @@ class TileGenerator(nn.Module):
         k = self.noise_offset
         if phase is None:
             phase = self.pattern_phase(pattern, noise[k] if len(noise) > k else None)
-        phase = torch.as_tensor(phase, dtype=torch.int64).reshape(-1, 2)
-        if phase.shape[0] == 1 and batch > 1:
-            phase = phase.expand(batch, 2)
-        if phase.shape[0] != batch:
-            raise InputError(f"phase must have shape (B, 2) or (1, 2), got {tuple(phase.shape)}")
-        return phase
+        return broadcast_phase(phase, batch)
 
     def layer_noise_strides(self) -> list[int]:
         """Output pixels per feature pixel of the layer each noise entry feeds (spatial latent: ``2**n_up``)."""
@@ -476,12 +420,10 @@ class TileGenerator(nn.Module):
         ws, pattern, noise, size = self.check_synthesis_inputs(ws, pattern, noise, size)
         if self.phase_aligned:
             phase = self.resolve_phase(phase, pattern, noise, ws.shape[0])
-            pattern = self._roll_each(pattern, phase, -1)
-            # full-resolution fields, read at every f-th pixel by a layer of stride f
-            noise = [self._roll_each(n, phase, -1)[..., ::f, ::f] for n, f in zip(noise, self.layer_noise_strides())]
+            pattern, noise = align_inputs(pattern, noise, phase, self.layer_noise_strides())
         out = self.synthesis_network(ws, pattern, noise, size)
         if self.phase_aligned:
-            out = self._roll_each(out, phase, 1)
+            out = unalign(out, phase)
         return out
 
     def synthesis_tiled(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,

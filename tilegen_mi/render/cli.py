@@ -61,7 +61,8 @@ def run(args) -> int:
         raise InputError(f"--out {out}: use a .exr, .png or .jpg file name")
     if args.tile < 1:
         raise InputError(f"--tile must be >= 1, got {args.tile}")
-    from ..util import check_output_file, check_positive  # before any work: options, the output file
+    from ..output import check_output_file  # before any work: options, the output file
+    from ..checks import check_positive
     check_output_file(out, "--out"), check_positive(("--res", args.res), ("--spp", args.spp))
     used = "built-in flash renderer (lambert_ggx model, co-located point light)"
     if args.renderer == "mitsuba":  # resolve the scene, its includes and files before loading the maps

@@ -170,7 +170,7 @@ def seam_check(tex_res: int = 128, n: int = 2, spp: int = 64, seed: int = 0) -> 
 def run_all(res: int = 256, spp: int = 64, grad_res: int = 64, grad_spp: int = 16, seed: int = 0,
             models: bool = True) -> dict:
     """Every check; ``passed`` is True when the image and gradient thresholds hold."""
-    from ..util import progress
+    from ..progress import progress
 
     jobs = [("image", lambda: image_check(res, spp, seed)),
             ("gradient", lambda: gradient_check(grad_res, grad_spp, seed)),
@@ -210,7 +210,7 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     import torch as _t
 
-    from ..util import check_positive  # option checks before any work
+    from ..checks import check_positive  # option checks before any work
     check_positive(("--res", args.res), ("--spp", args.spp), ("--grad-res", args.grad_res), ("--grad-spp", args.grad_spp))
     _t.set_num_threads(max(1, min(2, _t.get_num_threads())))
     rep = run_all(args.res, args.spp, args.grad_res, args.grad_spp, args.seed, models=not args.no_models)

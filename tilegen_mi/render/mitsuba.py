@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from ..backend import mitsuba, on_variant_set
+from ..system.backend import mitsuba, on_variant_set
 from ..errors import InputError, SceneError
 from ..maps.material import Material
 from .mitsuba_bsdf import register as register_bsdf
@@ -119,7 +119,7 @@ class MitsubaRenderer:
             ``mi.load_dict`` or an ``mi.Integrator``. ``prb_basic`` is refused (black with point lights).
         seed: base seed; call ``i`` without an explicit seed uses ``seed + i`` (fresh noise, no recompile).
         max_depth: path length for path-type integrators (2 = direct lighting, what the flash model has).
-        variant: Mitsuba variant (default: :func:`tilegen_mi.backend.default_variant`).
+        variant: Mitsuba variant (default: :func:`tilegen_mi.system.backend.default_variant`).
         **scene_params: values for the scene's ``<default>`` parameters, e.g. ``bsdf="principled"``,
             ``light="area"``, ``tile=2``, ``wrap="repeat"``, ``filter="nearest"``.
 

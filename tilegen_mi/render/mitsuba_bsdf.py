@@ -17,7 +17,7 @@ XML usage (textures are usually nested in a ``normalmap`` BSDF)::
     </bsdf>
 
 :func:`register` must run after every ``mi.set_variant``; :mod:`tilegen_mi.render.mitsuba` hooks it into
-``tilegen_mi.backend.mitsuba`` (:func:`tilegen_mi.backend.on_variant_set`).
+``tilegen_mi.system.backend.mitsuba`` (:func:`tilegen_mi.system.backend.on_variant_set`).
 """
 from __future__ import annotations
 

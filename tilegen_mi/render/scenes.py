@@ -10,9 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..backend import mitsuba
+from ..system.backend import mitsuba
 from ..errors import InputFileNotFound, SceneError
-from ..util import atomic_path, scenes_dir
+from ..atomic import atomic_path
+from ..paths import scenes_dir
 
 __all__ = ["BUILTIN_SCENES", "REQUIRED_SCENE_FILES", "cache_dir", "resolve_scene", "scene_defaults", "scene_text",
            "scene_search_path", "find_scene_file", "use_scene_search_path", "check_scene", "load_scene",

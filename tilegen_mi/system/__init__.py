@@ -1,1 +1,6 @@
-"""The machine the package runs on: CPU capability and the precision chosen for it (:mod:`.cpu`)."""
+"""The machine the package runs on: CPU capability and the precision chosen for it (:mod:`.cpu`).
+
+LLVM discovery for Dr.Jit, done before Dr.Jit is first imported (:mod:`.llvm`).
+Mitsuba variant choice and initialisation, LLVM discovery first (:mod:`.backend`).
+Host memory this process can still allocate (:mod:`.memory`).
+"""

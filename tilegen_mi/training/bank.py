@@ -60,7 +60,7 @@ class MapBank:
     @classmethod
     def from_items(cls, items, n: int, desc: str, need_pattern: bool, height_scale=None) -> "MapBank":
         """A bank of the first ``n`` of ``items`` (dicts with ``maps`` and, if ``need_pattern``, ``pattern``)."""
-        from ..util import progress
+        from ..progress import progress
 
         maps, pats = [], []
         it = iter(items)

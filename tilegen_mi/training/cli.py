@@ -92,8 +92,9 @@ def run(args) -> int:
         return 0
     from .loop import train
     from .options import resolve_options
-    from ..util import check_output_dir  # before any work: the run folder can be written
-    check_output_dir(args.out, "--out", marker=("options.json", "checkpoint.safetensors"), kind="training run")
+    from ..output import OutputFolder
+
+    OutputFolder(args.out, "run").check()  # before any work: the run folder can be written
 
     opts = resolve_options(args)
     out = Path(args.out)

@@ -19,8 +19,10 @@ from pathlib import Path
 
 import torch
 
-from ..errors import OutputError, TrainingDiverged
-from ..util import progress, write_json
+from ..errors import TrainingDiverged
+from ..output import OutputFolder
+from ..progress import progress
+from ..jsonio import write_json
 from .bank import MapBank, build_bank
 from .distributed import setup
 from .options import TrainingOptions
@@ -67,11 +69,8 @@ def train(opts: TrainingOptions, out: Path, resume: bool = False, max_iters: int
     """
     rank, world = setup()
     torch.set_num_threads(int(opts.threads or 1))
-    out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"--out {out}: cannot create the run folder ({e.strerror or e}); choose another --out") from e
+    folder = OutputFolder(out, "run")
+    out = folder.ensure() if rank == 0 else Path(out)  # a run folder: checkpoints atomically, the log appended
     bank = load_or_build_bank(opts, out, rank)
     trainer = Trainer(opts, bank, rank, world)
     if resume:
@@ -114,8 +113,7 @@ def train(opts: TrainingOptions, out: Path, resume: bool = False, max_iters: int
                 acc.setdefault(k, []).append(v)
             if rank == 0 and trainer.it % opts.log_every == 0:
                 line = _stats_line(trainer, acc, trainer.nimg - n_log, time.time() - t_log)
-                with open(out / "stats.jsonl", "a") as f:
-                    f.write(json.dumps(line) + "\n")
+                folder.append("stats.jsonl", json.dumps(line) + "\n")
                 t_log, n_log = time.time(), trainer.nimg
                 acc = {}
             if rank == 0 and time.time() - t_snap > snap_seconds(opts):

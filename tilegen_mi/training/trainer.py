@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from ..system.cpu import resolve_precision
 from ..classes import get_class
 from ..errors import InputError, TilegenError, TrainingDiverged
-from ..util import keep_copy
+from ..atomic import keep_copy
 from ..nets import DiscriminatorConfig, GeneratorConfig, TileDiscriminator, TileGenerator
 from ..nets.checkpoint import (load_tensors, optimizer_from_tensors, optimizer_to_tensors, prefixed,
                                rng_from_tensors, rng_to_tensors, save_generator, save_tensors, unprefixed)

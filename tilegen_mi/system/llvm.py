@@ -33,7 +33,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import TilegenError
+from ..errors import TilegenError
 
 MIN_LLVM_MAJOR = 16
 
@@ -380,7 +380,7 @@ def _check_already_loaded(choice: LLVMChoice | None) -> None:
         raise LLVMNotFoundError(
             f"drjit was imported before tilegen_mi could choose an LLVM, and it loaded {bad[0]} "
             f"(LLVM {llvm_major_from_name(bad[0])}), which aborts Dr.Jit's CPU backend.\nImport tilegen_mi "
-            f"(tilegen_mi.backend.mitsuba()) before drjit/mitsuba, or set DRJIT_LIBLLVM_PATH"
+            f"(tilegen_mi.system.backend.mitsuba()) before drjit/mitsuba, or set DRJIT_LIBLLVM_PATH"
             + (f"={choice.path}" if choice else "") + " before starting Python.")
 
 

@@ -3,7 +3,7 @@
 Call :func:`mitsuba` to get the ``mitsuba`` module with a variant set. The variant is, in order:
 ``TILEGEN_VARIANT`` if set, ``cuda_ad_rgb`` when a CUDA device is usable by torch (so torch tensors and
 Dr.Jit arrays live on the same device and ``dr.wrap`` needs no copies), else ``llvm_ad_rgb``.
-A suitable libLLVM is located first (see :mod:`tilegen_mi._llvm`), so Dr.Jit never aborts on an old LLVM.
+A suitable libLLVM is located first (see :mod:`tilegen_mi.system.llvm`), so Dr.Jit never aborts on an old LLVM.
 Code that adds Mitsuba plugins registers them with :func:`on_variant_set` (the renderers do).
 """
 from __future__ import annotations
@@ -11,8 +11,8 @@ from __future__ import annotations
 import os
 import threading
 
-from ._llvm import LLVMNotFoundError, ensure_llvm
-from .errors import InputError
+from .llvm import LLVMNotFoundError, ensure_llvm
+from ..errors import InputError
 
 _LOCK = threading.Lock()
 _MI = None

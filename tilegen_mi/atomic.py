@@ -1,51 +1,25 @@
-"""Small shared helpers: seed lists, atomic writes (stale-temp cleanup, per-folder locks), output checks,
-progress bars, JSON."""
+"""Atomic writes: a file or folder replaces its previous version only once it is complete.
+
+:func:`atomic_path` yields a temporary sibling and swaps it in (folders under a per-folder lock, with the
+user's own files kept); temp siblings a killed writer left are removed by the next write beside them
+(:func:`clean_stale`). :func:`keep_copy` makes an atomic copy. Write errors (full disk, read-only file system,
+permissions) become :class:`~tilegen_mi.errors.OutputError`.
+"""
 from __future__ import annotations
 
 import contextlib
 import errno
-import json
 import os
 import re
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Iterator
 
-from .errors import InputError, OutputError, TilegenError
+from .errors import OutputError, TilegenError
 
-SEEDS_HINT = "use e.g. '0-7' or '1,4,10-12'"
-
-
-def parse_seeds(spec: str | int | Iterable[int]) -> list[int]:
-    """``"0-7"`` -> [0..7]; ``"1,4,10-12"`` -> [1, 4, 10, 11, 12]; ints and lists pass through."""
-    if isinstance(spec, int):
-        return [spec]
-    if not isinstance(spec, str):
-        return [int(s) for s in spec]
-    out: list[int] = []
-    for part in spec.split(","):
-        part = part.strip()
-        if not part:
-            continue
-        try:
-            if "-" in part[1:]:
-                a, b = part.split("-", 1) if not part.startswith("-") else (part, None)
-                a, b = int(a), int(b)
-                if b < a:
-                    raise InputError(f"bad seed range {part!r}: end before start; {SEEDS_HINT}")
-                out.extend(range(a, b + 1))
-            else:
-                out.append(int(part))
-        except (TypeError, ValueError) as e:
-            if isinstance(e, InputError):
-                raise
-            raise InputError(f"bad seed {part!r} in {spec!r}; {SEEDS_HINT}") from None
-    if not out:
-        raise InputError(f"no seeds in {spec!r}; {SEEDS_HINT}")
-    return out
+__all__ = ["atomic_path", "clean_stale", "keep_copy", "STALE_SECONDS"]
 
 
 @contextlib.contextmanager
@@ -249,154 +223,3 @@ def keep_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     with atomic_path(dst) as tmp:
         _link_or_copy(src, tmp)
     return dst
-
-
-def _nearest_existing(p: Path) -> Path:
-    p = p.absolute()
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    return p
-
-
-def min_free_mb() -> float:
-    """The free space an output needs before a long job starts (``TILEGEN_MIN_FREE_MB``, default 64 MB)."""
-    try:
-        return float(os.environ.get("TILEGEN_MIN_FREE_MB", "64"))
-    except ValueError:
-        return 64.0
-
-
-def check_output_dir(path: str | os.PathLike, what: str = "--out", marker=None, kind: str = "output",
-                     free_mb: float | None = None) -> Path:
-    """Check, before any long work, that ``path`` can become an output folder; returns it as a Path.
-
-    Refused with :class:`~tilegen_mi.errors.OutputError` (one line naming ``what`` and the fix): a file or a
-    broken link in the way (also as a parent), a non-empty folder without any of the ``marker`` files (a
-    folder holding something else than a previous output of this kind; ``marker=None`` skips this check), a
-    place that cannot be written (read-only file system, permissions), or less than ``free_mb`` MB free
-    (default :func:`min_free_mb`). Nothing is created (a probe file is written and removed at once).
-    """
-    p = Path(path)
-    label = f"{what} {p}"
-    if p.is_symlink() and not p.exists():
-        raise OutputError(f"{label}: a broken link is in the way; remove it or choose another {what}")
-    if p.exists() and not p.is_dir():
-        raise OutputError(f"{label}: a file is in the way (the output is a folder); remove it or choose "
-                          f"another {what}")
-    if marker is not None and p.is_dir():
-        markers = (marker,) if isinstance(marker, str) else tuple(marker)
-        visible = [e for e in p.iterdir() if not e.name.startswith(".")]
-        if visible and not any((p / m).exists() for m in markers):
-            raise OutputError(f"{label}: a non-empty folder that is not a previous {kind} (no {markers[0]}); "
-                              f"choose a new or empty folder for {what}")
-    _check_writable(_nearest_existing(p), label, what, free_mb)
-    return p
-
-
-def check_output_file(path: str | os.PathLike, what: str = "--out", free_mb: float | None = None) -> Path:
-    """Like :func:`check_output_dir` for an output file: not a folder, its folder writable with free space."""
-    p = Path(path)
-    label = f"{what} {p}"
-    if p.is_dir():
-        raise OutputError(f"{label}: is a folder, expected a file name; choose a file name for {what}")
-    _check_writable(_nearest_existing(p.parent if str(p.parent) else Path(".")), label, what, free_mb)
-    return p
-
-
-def _check_writable(base: Path, label: str, what: str, free_mb: float | None) -> None:
-    if not base.is_dir():
-        raise OutputError(f"{label}: {base} is a file, not a folder; choose another {what}")
-    try:
-        fd, probe = tempfile.mkstemp(prefix=f".tilegen-probe.{os.getpid()}-", dir=base)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        raise OutputError(f"{label}: cannot write in {base} ({e.strerror or e}); choose a writable folder for "
-                          f"{what}") from None
-    need = min_free_mb() if free_mb is None else free_mb
-    try:
-        free = shutil.disk_usage(base).free / 2 ** 20
-    except OSError:
-        return
-    if free < need:
-        raise OutputError(f"{label}: only {free:.0f} MB free on {base} (at least {need:.0f} MB needed); free "
-                          f"space or choose another {what}")
-
-
-def check_positive(*pairs) -> None:
-    """``check_positive(("--res", 0), ...)``: each value that is not None must be a number > 0 (not NaN);
-    :class:`~tilegen_mi.errors.InputError` naming the option otherwise."""
-    for flag, v in pairs:
-        if v is not None and not (isinstance(v, (int, float)) and v > 0 and v != float("inf")):
-            raise InputError(f"{flag} must be a positive number, got {v!r}; pass a value > 0 or leave {flag} out "
-                             f"for the default")
-
-
-def check_finite(*pairs) -> None:
-    """``check_finite(("--truncation", x), ...)``: each value that is not None must be a finite number."""
-    import math
-
-    for flag, v in pairs:
-        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
-            raise InputError(f"{flag} must be a finite number, got {v!r}; pass a number or leave {flag} out for "
-                             f"the default")
-
-
-def check_threads(n, what: str = "--threads") -> int | None:
-    """``None`` passes; else an int >= 1 (:class:`~tilegen_mi.errors.InputError` otherwise)."""
-    if n is None:
-        return None
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise InputError(f"{what} must be a positive integer, got {n!r}; use e.g. {what} 2")
-    return n
-
-
-def write_json(path: str | os.PathLike, obj) -> None:
-    """Write JSON atomically (indent 1, sorted keys off, non-ASCII kept)."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=1, ensure_ascii=False, default=_json_default) + "\n")
-
-
-def _json_default(o):
-    try:
-        import numpy as np
-
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-    except ImportError:
-        pass
-    if isinstance(o, Path):
-        return str(o)
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
-def progress(iterable=None, total=None, desc: str | None = None, disable: bool | None = None, **kw):
-    """A tqdm progress bar on stderr (quiet when stderr is not a terminal unless TILEGEN_PROGRESS=1)."""
-    from tqdm.auto import tqdm
-
-    if disable is None:
-        disable = not (sys.stderr.isatty() or os.environ.get("TILEGEN_PROGRESS") == "1")
-    return tqdm(iterable, total=total, desc=desc, disable=disable, dynamic_ncols=True, **kw)
-
-
-def repo_root() -> Path:
-    """The checkout root (holds ``scenes/``), or the TILEGEN_ROOT override."""
-    env = os.environ.get("TILEGEN_ROOT")
-    return Path(env) if env else Path(__file__).resolve().parents[1]
-
-
-def scenes_dir() -> Path:
-    """The shipped Mitsuba scenes: ``$TILEGEN_ROOT/scenes`` when set, else ``tilegen_mi/scenes`` inside an
-    installed wheel, else the checkout's top-level ``scenes/`` (editable installs and a plain checkout)."""
-    if os.environ.get("TILEGEN_ROOT"):
-        return repo_root() / "scenes"
-    packaged = Path(__file__).resolve().parent / "scenes"
-    return packaged if (packaged / "flash.xml").is_file() else repo_root() / "scenes"
-
-
-def weights_dir() -> Path:
-    return Path(os.environ.get("TILEGEN_WEIGHTS", Path(__file__).resolve().parent / "weights"))

@@ -2,7 +2,7 @@
 material, rendered under a light it was not captured with, look like a photo taken under that light?
 
 The capture folder's material (``CAPTURE_DIR/material``, or a material folder) is rendered in the photo's
-geometry (:mod:`tilegen_mi.capture.views`; rectified, :mod:`tilegen_mi.render.rectified`, Mitsuba by
+geometry (:mod:`.views`; rectified, :mod:`tilegen_mi.render.rectified`, Mitsuba by
 default) with the capture's light scale, and compared with the photo (display values):
 
 - ``style_distance``: Gram style distance (the capture loss's feature extractor, ``default``);
@@ -27,9 +27,10 @@ from typing import Optional
 
 import torch
 
-from .errors import InputError, InputFileNotFound
-from .maps.color import tonemap
-from .maps.resample import resize
+from ..errors import InputError, InputFileNotFound
+from ..maps.color import tonemap
+from ..maps.resample import resize
+from ..output import OutputFolder
 
 __all__ = ["validate", "compare_images", "highlight_centre", "add_arguments", "run"]
 
@@ -54,7 +55,7 @@ def highlight_centre(img: torch.Tensor, plane_size: float = 4.0, top: float = 0.
 def compare_images(render_disp: torch.Tensor, photo: torch.Tensor, extractor=None,
                    pixel_aligned: bool = False) -> dict:
     """The validation metrics of one display render against one display photo (both (1, 3, N, N))."""
-    from .features import get_extractor, style_distance
+    from ..features import get_extractor, style_distance
 
     ex = get_extractor() if extractor is None else extractor
     r = render_disp.detach().float().clamp(0, 1)
@@ -76,7 +77,7 @@ def compare_images(render_disp: torch.Tensor, photo: torch.Tensor, extractor=Non
 
 
 def _capture_material(capture_dir: Path):
-    from .maps import load_material
+    from ..maps import load_material
 
     cand = capture_dir / "material"
     folder = cand if cand.is_dir() else capture_dir
@@ -101,8 +102,10 @@ def validate(capture_dir, photo, view, out_dir: Optional[str] = None, renderer: 
         The metrics of :func:`compare_images` plus the view and what was rendered; with ``out_dir`` also
         writes ``validate.json`` and ``validate.png`` there.
     """
-    from .maps import load_photo
-    from .render.rectified import rectified_renderer
+    from ..maps import load_photo
+    from ..render.rectified import rectified_renderer
+
+    out_folder = OutputFolder(out_dir, "validation").check() if out_dir is not None else None
 
     capture_dir = Path(capture_dir)
     mat, rec = _capture_material(capture_dir)
@@ -129,16 +132,16 @@ def validate(capture_dir, photo, view, out_dir: Optional[str] = None, renderer: 
                 "method": method, "renderer": renderer, "size": n})
     if method != "pixel":
         out["alignment_note"] = "GAN capture: not pixel-aligned with the photo; pixel_error is for reference only"
-    if out_dir is not None:
-        from .capture.report import contact_sheet
+    if out_folder is not None:
+        from ..sheets import labelled_row
 
-        d = Path(out_dir)
-        d.mkdir(parents=True, exist_ok=True)
         p = resize(photo.float(), n, "bilinear").clamp(0, 1)
-        contact_sheet([p, disp.clamp(0, 1), ((disp - p).abs() * 4).clamp(0, 1)],
-                      ["photo", "render", "4x |diff|"], d / "validate.png",
-                      title=f"{view.name}: style {out['style_distance']:.3g}, colour err {out['mean_colour_error']:.3g}")
-        (d / "validate.json").write_text(json.dumps(out, indent=1) + "\n")
+        with out_folder.write() as d:
+            labelled_row([p, disp.clamp(0, 1), ((disp - p).abs() * 4).clamp(0, 1)],
+                         ["photo", "render", "4x |diff|"], d / "validate.png",
+                         title=f"{view.name}: style {out['style_distance']:.3g}, colour err "
+                               f"{out['mean_colour_error']:.3g}")
+            (d / "validate.json").write_text(json.dumps(out, indent=1) + "\n")
     return out
 
 
@@ -156,7 +159,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from .capture.views import flash_view, view_from_scene, views_from_params
+    from .views import flash_view, view_from_scene, views_from_params
 
     if args.scene and args.params:
         raise InputError("give either --scene or --params/--index, not both")
@@ -172,6 +175,7 @@ def run(args) -> int:
     else:
         view = flash_view()
     out = args.out or os.path.join(args.capture, "validation")
+    OutputFolder(out, "validation").check()  # before any work
     rep = validate(args.capture, args.photo, view, out_dir=out, renderer=args.renderer, light_scale=args.light_scale)
     if args.json:
         print(json.dumps(rep, indent=1))

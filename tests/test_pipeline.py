@@ -1,0 +1,221 @@
+"""One capture pipeline, one output owner: single- and multi-photo capture, the demo and every other command
+write through :class:`tilegen_mi.output.OutputFolder`, check everything before work and resolve models one way.
+Each test here failed on the code before the pipeline existed."""
+import json
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+from tilegen_mi.cli import main
+from tilegen_mi.maps import save_image
+from tilegen_mi.nets import GeneratorConfig, TileGenerator, save_generator
+
+SIZE = 32
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """Two photos, a tiny stone generator file, a material folder."""
+    d = tmp_path_factory.mktemp("pipe")
+    torch.manual_seed(0)
+    cfg = GeneratorConfig(res=32, start_res=8, enc_bottom=4, z_dim=16, w_dim=16, map_layers=2, channel_base=256,
+                          channel_max=16, spatial_latent=4, conditional=False, out_channels=5,
+                          material_class="stone", height_scale=0.6)
+    save_generator(d / "stone_tiny.safetensors", TileGenerator(cfg).eval(), {"kimg": 0})
+    g = torch.Generator().manual_seed(1)
+    for k in range(2):
+        save_image(d / f"{k}.png", (0.4 + 0.2 * torch.rand(1, 3, SIZE, SIZE, generator=g)).clamp(0, 1))
+    return d
+
+
+def _capture_args(files, out, *more):
+    return ["capture", str(files / "0.png"), "--class", "stone", "--size", str(SIZE), "--steps", "2",
+            "--renderer", "builtin", "--no-tiled", "--embed-steps", "1", "--generator",
+            str(files / "stone_tiny.safetensors"), "--out", str(out), *more]
+
+
+def test_pixel_capture_over_a_gan_capture_leaves_no_stale_latent(files, tmp_path, capsys):
+    """A per-pixel capture written where a GAN capture was must remove the GAN latent: `tilegen edit` on the
+    folder would otherwise regenerate the *old* material."""
+    out = tmp_path / "cap"
+    assert main(_capture_args(files, out)) == 0, capsys.readouterr().err
+    assert (out / "latent.safetensors").is_file() and (out / "latent.json").is_file()
+    (out / "my_notes.txt").write_text("mine")
+    assert main(_capture_args(files, out, "--method", "pixel")) == 0, capsys.readouterr().err
+    assert not (out / "latent.safetensors").exists() and not (out / "latent.json").exists()
+    assert (out / "my_notes.txt").read_text() == "mine"  # the user's own file is kept
+    capsys.readouterr()
+    assert main(["edit", str(out), "--out", str(tmp_path / "ed"), "--no-tiled"]) == 2
+    err = capsys.readouterr().err
+    assert "latent" in err and err.count("\n") == 1
+
+
+def test_multi_photo_capture_exports(files, tmp_path, capsys):
+    out = tmp_path / "multi"
+    args = _capture_args(files, out, "--export", "mitsuba")
+    args.insert(2, str(files / "1.png"))
+    assert main(args) == 0, capsys.readouterr().err
+    rec = json.loads((out / "run.json").read_text())
+    assert (out / "export" / "material.xml").is_file(), sorted(p.name for p in out.iterdir())
+    assert rec["export"]["mitsuba"] == "export/material.xml" and len(rec["inputs"]["photos"]) == 2
+    assert (out / "views.png").is_file()
+
+
+@pytest.mark.parametrize("problem", ["out-is-file", "export-unknown", "free-space", "scene-missing"])
+def test_multi_photo_capture_checks_everything_before_work(files, tmp_path, capsys, monkeypatch, problem):
+    """Every check of the one-photo capture also guards a multi-photo capture, before any optimisation."""
+    import tilegen_mi.capture.loop as loop
+
+    def never(*a, **k):
+        raise AssertionError("the optimisation started before the checks")
+    monkeypatch.setattr(loop, "capture", never)
+    out = tmp_path / "o"
+    args = _capture_args(files, out)
+    args.insert(2, str(files / "1.png"))
+    if problem == "out-is-file":
+        out.write_text("keep")
+    elif problem == "export-unknown":
+        args += ["--export", "fbx"]
+    elif problem == "free-space":
+        monkeypatch.setenv("TILEGEN_MIN_FREE_MB", "1e12")
+    else:
+        args += ["--scene", str(tmp_path / "none0.xml"), "--scene", str(tmp_path / "none1.xml")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert problem != "out-is-file" or out.read_text() == "keep"
+
+
+def test_memory_check_counts_every_photo():
+    from tilegen_mi.capture.pipeline import capture_memory_bytes, check_capture_memory
+    from tilegen_mi.errors import InputError
+
+    assert capture_memory_bytes(256, 1, 3) > capture_memory_bytes(256, 1, 1)
+    need1 = capture_memory_bytes(256, 1, 1)
+    check_capture_memory(256, 1, 1, available=need1)
+    with pytest.raises(InputError, match="with 8 photos"):
+        check_capture_memory(256, 1, 8, available=need1)
+
+
+def test_a_folder_named_like_a_class_is_never_the_model(files, tmp_path, monkeypatch, capsys):
+    """`./stone` in the working directory is not the shipped stone model, for every way a model is found."""
+    from tilegen_mi.nets import load_generator, load_model
+    from tilegen_mi.paths import weights_dir
+
+    (tmp_path / "stone").mkdir()
+    (tmp_path / "stone" / "G_ema.safetensors").write_bytes(b"not a model")
+    monkeypatch.chdir(tmp_path)
+    for G, meta in (load_generator("stone"), load_model("stone")):
+        assert Path(meta["path"]).parent == weights_dir()
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "stone.safetensors").write_bytes((files / "stone_tiny.safetensors").read_bytes())
+    G, _ = load_model("stone", str(tmp_path / "models"))  # a folder of per-class models
+    assert G.source["path"] == str(tmp_path / "models" / "stone.safetensors") and G.source["name"] == "stone"
+    from tilegen_mi.errors import InputError
+
+    with pytest.raises(InputError, match="not a readable safetensors"):
+        load_generator("./stone")  # asked for as a path: the folder is used (and its file is no model)
+    # the multi-photo capture and the demo resolve the same way: run one multi-photo capture in this folder
+    out = tmp_path / "m"
+    args = ["capture", str(files / "0.png"), str(files / "1.png"), "--class", "stone", "--size", "64",
+            "--steps", "1", "--renderer", "builtin", "--no-tiled", "--embed-steps", "1", "--out", str(out)]
+    assert main(args) == 0, capsys.readouterr().err
+    rec = json.loads((out / "run.json").read_text())
+    assert Path(rec["generator"]["path"]).parent == weights_dir()
+
+
+COMMANDS = {
+    "capture": lambda f, o: _capture_args(f, o),
+    "demo": lambda f, o: ["demo", "--steps", "1", "--size", "32", "--renderer", "builtin", "--out", str(o)],
+    "generate": lambda f, o: ["generate", str(f / "stone_tiny.safetensors"), "--seeds", "0", "--no-tiled",
+                              "--out", str(o)],
+    "export": lambda f, o: ["export", str(f / "mat"), "--format", "mitsuba", "--out", str(o)],
+    "dataset": lambda f, o: ["dataset", "stone", "--count", "1", "--res", "16", "--out", str(o)],
+    "train": lambda f, o: ["train", "stone", "--procedural", "--res", "16", "--kimg", "0.001", "--out", str(o)],
+    "render": lambda f, o: ["render", str(f / "mat"), "--res", "16", "--spp", "1", "--out", str(o) + ".png"],
+    "validate": lambda f, o: ["validate", str(f / "mat"), str(f / "0.png"), "--renderer", "builtin",
+                              "--out", str(o)],
+    "edit": lambda f, o: ["edit", str(f / "cap"), "--no-tiled", "--out", str(o)],
+}
+
+
+@pytest.fixture(scope="module")
+def with_material(files):
+    """A material folder and a GAN capture folder in ``files``."""
+    from tilegen_mi.data import sample_material
+    from tilegen_mi.maps import save_material
+
+    if not (files / "mat").is_dir():
+        save_material(sample_material("stone", 0, 32)[0], files / "mat")
+    if not (files / "cap").is_dir():
+        assert main(_capture_args(files, files / "cap")) == 0
+    return files
+
+
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_free_space_setting_is_honoured_by_every_command(with_material, tmp_path, capsys, monkeypatch, command):
+    out = tmp_path / "o"
+    capsys.readouterr()
+    monkeypatch.setenv("TILEGEN_MIN_FREE_MB", "1e12")
+    assert main(COMMANDS[command](with_material, out)) == 2
+    err = capsys.readouterr().err
+    assert "MB free" in err and "TILEGEN_MIN_FREE_MB" in err and err.count("\n") == 1, err
+    assert not out.exists() and not Path(str(out) + ".png").exists()
+    for bad in ("abc", "nan", "-5"):
+        monkeypatch.setenv("TILEGEN_MIN_FREE_MB", bad)
+        assert main(COMMANDS[command](with_material, out)) == 2
+        err = capsys.readouterr().err
+        assert f"TILEGEN_MIN_FREE_MB={bad!r}" in err and err.count("\n") == 1, err
+
+
+def test_generate_does_not_hide_a_renderer_bug(tmp_path, monkeypatch):
+    """Only a missing Mitsuba gives the built-in tiled preview; any other error is a bug and is raised."""
+    import tilegen_mi.render as render
+    from tilegen_mi.data import sample_material
+    from tilegen_mi.generate import write_material_folder
+    from tilegen_mi.system.llvm import LLVMNotFoundError
+
+    mat, _ = sample_material("stone", 0, 32)
+
+    def bug(*a, **k):
+        raise RuntimeError("a bug in tiled rendering")
+    monkeypatch.setattr(render, "render_tiled", bug)
+    with pytest.raises(RuntimeError, match="a bug in tiled rendering"):
+        write_material_folder(mat, tmp_path / "a", tiled_res=32, spp=1)
+
+    def missing(*a, **k):
+        raise LLVMNotFoundError("no usable LLVM")
+    monkeypatch.setattr(render, "render_tiled", missing)
+    note = write_material_folder(mat, tmp_path / "b", tiled_res=32, spp=1)
+    assert "built-in" in note and "no usable LLVM" in note and (tmp_path / "b" / "tiled_2x2.png").is_file()
+
+
+def test_a_command_that_fails_to_import_is_a_bug_unless_a_package_is_missing(monkeypatch, capsys):
+    import tilegen_mi.cli as cli
+
+    monkeypatch.setitem(cli.COMMANDS, "doctor", ("tilegen_mi.no_such_module_here", "x"))
+    with pytest.raises(ModuleNotFoundError):  # our own module missing: a bug, with its traceback
+        cli.main(["doctor"])
+    err = ModuleNotFoundError("No module named 'pygltflib'", name="pygltflib")
+    assert cli._missing_package(err) == "pygltflib"
+    assert cli._missing_package(ModuleNotFoundError("x", name="tilegen_mi.export.gltf")) is None
+    assert cli._missing_package(ValueError("bad")) is None
+
+
+def test_export_leaves_no_temporary_folder_when_interrupted(with_material, tmp_path, monkeypatch):
+    """An export that fails half-way leaves the previous export folder as it was and no temp folder beside."""
+    import tilegen_mi.export as export
+
+    out = tmp_path / "exp"
+    export.export_material(with_material / "mat", "mitsuba", out)
+    before = sorted(p.name for p in out.iterdir())
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(export, "_writers", lambda: {"mitsuba": boom})
+    with pytest.raises(KeyboardInterrupt):
+        export.export_material(with_material / "mat", "mitsuba", out)
+    assert sorted(p.name for p in out.iterdir()) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["exp"], os.listdir(tmp_path)

@@ -1,0 +1,194 @@
+"""One optimisation stage of a capture, shared by the GAN, per-pixel and refinement stages.
+
+* :class:`Objective` — the losses of a set of maps: the (optionally rolled) maps as a material, the render of
+  the photo's window times the camera field, the capture loss, and the band penalty.
+* :class:`Stage` — Adam over the stage's variables, a random circular translation of the maps on every step
+  (unless the loss is pixel-aligned), roll-back of a step that made the loss, a gradient or a variable
+  non-finite (variables and Adam state restored, learning rate halved; after ``max_rollbacks`` the capture
+  stops with :class:`~tilegen_mi.errors.CaptureDiverged`), one history record per step and progress.
+"""
+from __future__ import annotations
+
+import copy
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional
+
+import torch
+
+from ..errors import CaptureDiverged
+from ..maps.color import tonemap
+from ..maps.material import Material
+from ..tiling import band_amplitudes
+from .options import CaptureOptions
+
+__all__ = ["Objective", "Stage", "window"]
+
+
+def window(mat: Material, n: int) -> Material:
+    """The top-left ``n x n`` window of a material (the part the photo's frame shows)."""
+    if mat.size == (n, n):
+        return mat
+    return mat.map_tensors(lambda t: t[..., :n, :n])
+
+
+def _finite(tensors) -> bool:
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
+@dataclass
+class Objective:
+    """Losses of (1, C, M, M) map channels ``x``: ``objective(x, seed, dy, dx) -> (losses, linear image)``.
+
+    The maps are rolled by (dy, dx), the ``n x n`` window is rendered with ``light_scale = exp(log_l)`` and
+    multiplied by the camera field, and ``loss_fn`` scores the tonemapped image; ``band_weight`` times the
+    albedo's lowest-frequency amplitude is added (0 for pixel-aligned losses).
+    """
+
+    cls: str
+    n: int
+    renderer: Callable
+    loss_fn: Callable
+    field: Callable
+    log_h: torch.Tensor
+    log_l: torch.Tensor
+    band_weight: float = 0.0
+
+    def __call__(self, x: torch.Tensor, seed: int, dy: int = 0, dx: int = 0) -> tuple[dict, torch.Tensor]:
+        mat = Material.from_channels(x, height_scale=self.log_h.exp(), material_class=self.cls)
+        if dy or dx:
+            mat = mat.roll(dy, dx)
+        img = self.renderer(window(mat, self.n), seed=seed, light_scale=self.log_l.exp()) * self.field()
+        losses = self.loss_fn(tonemap(img))
+        if self.band_weight:
+            band = band_amplitudes(x[:, :3]).sum(1)
+            losses["band"] = band
+            losses["total"] = losses["total"] + self.band_weight * band
+        return losses, img
+
+
+@dataclass
+class Stage:
+    """Runs Adam stages of one capture, appending to a shared ``history`` (see the module docstring).
+
+    Args:
+        objective: the :class:`Objective`.
+        options: the capture options (seed, shift, max_rollbacks, progress).
+        m: material side (translations are drawn in [0, m)).
+        aligned: a pixel-aligned loss (never shifted).
+        events: notices list (roll-backs are appended).
+        callback: called as ``callback(step, record)`` after every step.
+    """
+
+    objective: Objective
+    options: CaptureOptions
+    m: int
+    aligned: bool = False
+    events: list = field(default_factory=list)
+    callback: Optional[Callable[[int, dict], Any]] = None
+    history: list = field(default_factory=list)
+    step_times: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self.shift_gen = torch.Generator().manual_seed(int(self.options.seed) + 1)
+
+    def step_seed(self, step: int) -> int:
+        """The renderer's sample seed of ``step`` (the final pass uses the step after the last one)."""
+        return int(self.options.seed) * 100003 + step
+
+    def run(self, name: str, steps: int, maps_fn: Callable[[], torch.Tensor], variables: list, lr: float,
+            extra: Callable[[torch.Tensor], dict] | None = None, offset: int = 0) -> None:
+        """``steps`` Adam steps of ``variables`` (maps from ``maps_fn()``); ``extra(x)`` adds loss terms."""
+        options, obj = self.options, self.objective
+        opt = torch.optim.Adam(variables, lr=lr, betas=(0.9, 0.999))
+        rollbacks = 0
+        ticker = Progress(f"capture {obj.cls} ({name})", steps, options)
+        for i in range(steps):
+            step = offset + i
+            t0 = time.perf_counter()
+            shifted = bool(options.shift and not self.aligned)
+            dy = dx = 0
+            if shifted:
+                dy, dx = (int(v) for v in torch.randint(0, self.m, (2,), generator=self.shift_gen))
+            snapshot = ([v.detach().clone() for v in variables], copy.deepcopy(opt.state_dict()))
+            x = maps_fn()
+            losses, _ = obj(x, self.step_seed(step), dy, dx)
+            if extra is not None:
+                for k, v in extra(x).items():
+                    losses[k] = v
+                    losses["total"] = losses["total"] + v
+            total = losses["total"].sum()
+            ok = bool(torch.isfinite(total))
+            if ok:
+                opt.zero_grad(set_to_none=True)
+                total.backward()
+                ok = _finite(v.grad for v in variables if v.grad is not None)
+                if ok:
+                    opt.step()
+                    ok = _finite(v.detach() for v in variables)
+            if not ok:
+                rollbacks += 1
+                with torch.no_grad():
+                    for v, s in zip(variables, snapshot[0]):
+                        v.copy_(s)
+                opt.load_state_dict(snapshot[1])
+                lr *= 0.5
+                for g in opt.param_groups:
+                    g["lr"] = lr
+                self.events.append(f"step {step}: non-finite loss/gradient/variable; rolled back, lr -> {lr:g}")
+                if rollbacks > options.max_rollbacks:
+                    raise CaptureDiverged(
+                        f"capture diverged: NaN/Inf at step {step} after {options.max_rollbacks} roll-backs "
+                        f"(lr halved each time, now {lr:g}). Try a smaller --lr, another --init or --seed, or "
+                        f"check the photo and scene.")
+            rec = {"step": step, "stage": name, **{k: float(v.detach().sum()) for k, v in losses.items()},
+                   "shifted": shifted, "height_scale": float(obj.log_h.detach().exp()),
+                   "light_scale": float(obj.log_l.detach().exp()), "lr": lr, "ok": ok,
+                   "seconds": time.perf_counter() - t0}
+            self.step_times.append(rec["seconds"])
+            self.history.append(rec)
+            ticker.update(i, rec)
+            if self.callback is not None:
+                self.callback(step, rec)
+        ticker.close()
+
+    def timings(self) -> dict:
+        t = self.step_times
+        return {"per_step": (sum(t) / len(t)) if t else 0.0, "first_step": t[0] if t else 0.0,
+                "per_step_after_first": (sum(t[1:]) / (len(t) - 1)) if len(t) > 1 else 0.0}
+
+
+class Progress:
+    """Progress of one optimisation stage: a tqdm bar on a terminal, else (stderr redirected to a log) one
+    line every ``options.progress_every`` seconds with the step, the loss terms, s/step and the ETA."""
+
+    def __init__(self, desc: str, total: int, options: CaptureOptions):
+        from ..progress import progress
+
+        self.desc, self.total = desc, total
+        self.every = float(options.progress_every)
+        tty = sys.stderr.isatty() or os.environ.get("TILEGEN_PROGRESS") == "1"
+        self.bar = progress(total=total, desc=desc, disable=not (options.progress and tty))
+        self.lines = bool(options.progress and not tty and total)
+        self.t0 = self.last = time.perf_counter()
+
+    def update(self, i: int, rec: dict) -> None:
+        self.bar.update(1)
+        self.bar.set_postfix(loss=f"{rec['total']:.4g}", refresh=False)
+        now = time.perf_counter()
+        if self.lines and (now - self.last >= self.every or i + 1 == self.total):
+            self.last = now
+            per = (now - self.t0) / (i + 1)
+            terms = ", ".join(f"{k} {rec[k]:.4g}" for k in ("style", "l1", "band", "prior") if k in rec)
+            print(f"{self.desc}: step {i + 1}/{self.total}  loss {rec['total']:.4g} ({terms})  {per:.3f} s/step  "
+                  f"ETA {_duration(per * (self.total - i - 1))}", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _duration(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
