@@ -9,7 +9,7 @@ PKG = Path(__file__).resolve().parents[1] / "tilegen_mi"
 #: top-level module or subpackage -> layer; a module may import only from its own layer or below.
 LAYERS = {
     "errors": 0, "system": 0, "classes": 0, "periodic": 0, "tiling": 0, "atomic": 0, "checks": 0, "jsonio": 0,
-    "output": 0, "paths": 0, "progress": 0,
+    "output": 0, "paths": 0, "progress": 0, "shapes": 0,
     "maps": 1,
     "render": 2, "nets": 2,
     "features": 3, "sheets": 3,
@@ -76,29 +76,6 @@ def test_imports_only_go_down_the_layers():
     assert not bad, bad
 
 
-def test_no_import_cycles():
-    mods, edges, _ = _graph()
-    state, cycles = {}, []
-
-    def visit(v, stack):
-        state[v] = 1
-        stack.append(v)
-        for w in edges.get(v, ()):
-            if state.get(w) == 1:
-                cycles.append(stack[stack.index(w):] + [w])
-            elif w not in state:
-                visit(w, stack)
-        stack.pop()
-        state[v] = 2
-
-    for m in mods:
-        if m not in state:
-            visit(m, [])
-    # a package __init__ re-exporting its own submodules is not a cycle of concepts
-    cycles = [c for c in cycles if not all(x == c[0] or x.startswith(c[0] + ".") for x in c)]
-    assert not cycles, cycles
-
-
 def _cycles(nodes, edges) -> list:
     state, cycles = {}, []
 
@@ -117,6 +94,14 @@ def _cycles(nodes, edges) -> list:
         if v not in state:
             visit(v, [])
     return cycles
+
+
+def test_no_import_cycles():
+    mods, edges, _ = _graph()
+    cycles = _cycles(set(mods), edges)
+    # a package __init__ re-exporting its own submodules is not a cycle of concepts
+    cycles = [c for c in cycles if not all(x == c[0] or x.startswith(c[0] + ".") for x in c)]
+    assert not cycles, cycles
 
 
 def test_no_package_cycles():

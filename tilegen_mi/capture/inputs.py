@@ -11,6 +11,7 @@ from ..classes import CLASSES, CONDITIONAL_CLASSES
 from ..errors import InputError
 from ..maps import load_pattern, load_photo
 from ..maps.resample import center_crop, resize
+from ..shapes import check_shape
 
 __all__ = ["pattern_multiple", "check_inputs", "load_inputs"]
 
@@ -68,9 +69,7 @@ def check_inputs(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor],
     """
     if cls not in CLASSES:
         raise InputError(f"unknown material class {cls!r}; expected one of {CLASSES}")
-    if not isinstance(photo, torch.Tensor) or photo.ndim != 4 or photo.shape[:2] != (1, 3):
-        raise InputError(f"photo must be a (1, 3, H, W) tensor, got "
-                         f"{tuple(photo.shape) if isinstance(photo, torch.Tensor) else type(photo).__name__}")
+    check_shape(photo, "1,3,H,W", "photo")
     if photo.shape[-1] != photo.shape[-2]:
         raise InputError(f"photo must be square, got {photo.shape[-1]}x{photo.shape[-2]}; crop it first "
                          f"(tilegen capture centre-crops automatically)")
@@ -83,8 +82,7 @@ def check_inputs(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor],
         if pattern is None:
             raise InputError(f"class {cls!r} is conditional: the GAN capture needs a pattern "
                              f"(--pattern FILE: 1 = brick face, 0 = grout for tile; a crease map for leather)")
-        if pattern.ndim != 4 or pattern.shape[:2] != (1, 1):
-            raise InputError(f"pattern must be a square (1, 1, M, M) tensor, got {tuple(pattern.shape)}")
+        check_shape(pattern, "1,1,M,M", "pattern")
         m = n * pattern_multiple(pattern.shape[-2:], n, scale)
         return target, pattern.detach().float().clamp(0, 1), m, events
     if pattern is not None:

@@ -16,6 +16,7 @@ from typing import Sequence
 import torch
 import torch.nn as nn
 
+from ..shapes import check_shape
 from ..features import DEFAULT_SCALES, get_extractor, style_features
 from ..maps.resample import resize
 
@@ -47,8 +48,7 @@ class CaptureLoss(nn.Module):
                  l1_size: int | None = L1_SIZE, scales: Sequence[float] = DEFAULT_SCALES,
                  style_weight: float = 1.0):
         super().__init__()
-        if target.ndim != 4 or target.shape[0] != 1 or target.shape[1] != 3:
-            raise ValueError(f"target must be a (1, 3, H, W) image, got {tuple(target.shape)}")
+        check_shape(target, "1,3,H,W", "target")
         if not torch.isfinite(target).all():
             raise ValueError("target image contains NaN or Inf")
         self.extractor = get_extractor() if extractor is None else extractor

@@ -28,6 +28,7 @@ import torch.nn as nn
 from ..errors import InputError
 from ..maps.color import tonemap
 from ..maps.resample import resize
+from ..shapes import check_shape
 from .losses import CaptureLoss
 from .views import View, flash_view
 
@@ -73,8 +74,7 @@ class PhotoViews:
                  exposure: str = "free", **renderer_kw):
         from ..render.rectified import rectified_renderer
 
-        if photos.ndim != 4 or photos.shape[1] != 3:
-            raise InputError(f"photos must be a (V, 3, H, W) stack, got {tuple(photos.shape)}")
+        check_shape(photos, "V,3,H,W", "photos")
         if len(views) != photos.shape[0]:
             raise InputError(f"{photos.shape[0]} photos but {len(views)} geometries: give one --scene per photo or "
                              f"one light_pos per image in --params")

@@ -13,6 +13,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..shapes import check_shape
+
 from ..maps.resample import resize
 
 __all__ = ["DEFAULT_SCALES", "FeatureExtractor", "gram_matrices", "pyramid", "style_features", "style_distance",
@@ -55,9 +57,7 @@ class FeatureExtractor(nn.Module):
         Returns:
             A list of feature maps (B, C_i, H_i, W_i).
         """
-        if not isinstance(x, torch.Tensor) or x.ndim != 4 or x.shape[1] != 3:
-            raise ValueError(f"feature extractor expects a (B, 3, H, W) image, got "
-                             f"{tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__}")
+        check_shape(x, "B,3,H,W", "feature extractor input")
         x = (x.to(self.mean.dtype) - self.mean) / self.std
         return self._features(x)
 

@@ -9,6 +9,7 @@ import torch.nn.functional as F
 
 from ..classes import CLASSES
 from ..periodic import shift_periodic
+from ..shapes import check_shape
 
 
 def height_to_normal(height: torch.Tensor, scale: float | torch.Tensor = 10.0, convention: str = "gl") -> torch.Tensor:
@@ -41,8 +42,7 @@ def height_to_normal(height: torch.Tensor, scale: float | torch.Tensor = 10.0, c
 def _check_bchw(t: torch.Tensor, c: int, name: str) -> None:
     if not isinstance(t, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
-    if t.ndim != 4 or t.shape[1] != c:
-        raise ValueError(f"{name} must have shape (B, {c}, H, W), got {tuple(t.shape)}")
+    check_shape(t, f"B,{c},H,W", name)
 
 
 @dataclass
@@ -156,8 +156,7 @@ class Material:
     @classmethod
     def from_channels(cls, x: torch.Tensor, **kw) -> "Material":
         """Inverse of :meth:`stack_channels` for 5 (dielectric) or 6 (metal) channels."""
-        if x.ndim != 4 or x.shape[1] not in (5, 6):
-            raise ValueError(f"expected (B, 5|6, H, W), got {tuple(x.shape)}")
+        check_shape(x, "B,5|6,H,W", "map channels")
         return cls(
             albedo=x[:, 0:3], height=x[:, 3:4], roughness=x[:, 4:5],
             metallic=x[:, 5:6] if x.shape[1] == 6 else None, **kw,
