@@ -1,6 +1,6 @@
 """Build hook: the top-level ``scenes/`` folder (the source of the Mitsuba scenes) is copied into the wheel as
 ``tilegen_mi/scenes/``, so an installed package finds its scenes without a checkout. Editable installs keep
-reading ``scenes/`` from the checkout (see ``tilegen_mi.util.scenes_dir``). All metadata is in pyproject.toml."""
+reading ``scenes/`` from the checkout (see ``tilegen_mi.paths.scenes_dir``). All metadata is in pyproject.toml."""
 import shutil
 from pathlib import Path
 

@@ -16,7 +16,11 @@ repository) and is checked for:
 * the style distance of the final render to the photo;
 * light baked into the albedo: :func:`~tilegen_mi.tiling.boundary_band` of the captured albedo (the
   amplitude of its lowest spatial frequency, one period per tile, relative to its mean; a band at the tile
-  boundaries when large).
+  boundaries when large) and the highlight leakage (:func:`~tilegen_mi.capture.target.highlight_leakage`);
+* conditional classes (the prior's gate): the pattern contrast of photo and re-render
+  (:func:`~tilegen_mi.capture.validate.pattern_contrast`: mean luminance inside / outside the pattern, aligned
+  by the circular shift of strongest correlation) and whether the re-render keeps it (same side of 1, within
+  x1.5: :func:`~tilegen_mi.capture.validate.contrast_kept`).
 
 ``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
 render, maps; no photo pixels) for the first ``--sheet-count`` captures of each class.
@@ -76,6 +80,7 @@ def main(argv=None) -> int:
     ap.add_argument("--renderer", default="mitsuba", choices=("mitsuba", "builtin"))
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or "
                                                           "<class>/G_ema.safetensors (default: shipped weights)")
+    ap.add_argument("--generator", default=None, help="one generator file or run folder for the (single) class")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "capture_real")
     ap.add_argument("--sheets", type=Path, default=None, help="write small report sheets here (e.g. docs)")
     ap.add_argument("--sheet-count", type=int, default=1, help="sheets per class")
@@ -95,6 +100,8 @@ def main(argv=None) -> int:
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
+    from tilegen_mi.capture.target import highlight_leakage
+    from tilegen_mi.capture.validate import contrast_kept, pattern_contrast
     from tilegen_mi.tiling import boundary_band, seam_ratio
 
     manifest = json.loads(man_path.read_text())
@@ -117,7 +124,7 @@ def main(argv=None) -> int:
     for e, pat in progress(todo, desc="real captures", disable=False):
         cls = e["class"]
         if cls not in gens:
-            gens[cls] = load_model(cls, args.generator_dir)[0]
+            gens[cls] = load_model(cls, args.generator or args.generator_dir)[0]
         name = Path(e["photo"]).stem
         photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
                                            None if pat is None else args.photos / pat, size=args.size,
@@ -147,6 +154,12 @@ def main(argv=None) -> int:
                    periodicity_error=res.final.get("periodicity_error"),
                    tileable=bool(res.final.get("periodicity_error", 1.0) < 1e-4), folder=str(out),
                    events=res.events)
+        if pattern is not None:  # the prior's gate: does the re-render keep the photo's pattern contrast?
+            cp = pattern_contrast(photo, pattern[..., :args.size, :args.size])
+            cr = pattern_contrast(tonemap(res.render), pattern[..., :args.size, :args.size])
+            row.update(contrast_photo=round(cp["contrast"], 4), contrast_render=round(cr["contrast"], 4),
+                       contrast_kept=contrast_kept(cp["contrast"], cr["contrast"]))
+        row["leakage"] = round(float(highlight_leakage(m.albedo[..., :args.size, :args.size])), 4)
         rows.append(row)
         if args.sheets and sheets.get(cls, 0) < args.sheet_count:
             sheets[cls] = sheets.get(cls, 0) + 1
@@ -174,7 +187,10 @@ def main(argv=None) -> int:
                         "max_seam_tool": max((max(r["seam_tool"].values()) for r in done if r.get("seam_tool")),
                                              default=None),
                         "max_seam_ratio": max((max(r["seam_ratio"].values()) for r in done), default=None),
-                        "max_boundary_band": max((r["boundary_band"] for r in done), default=None)}
+                        "max_boundary_band": max((r["boundary_band"] for r in done), default=None),
+                        "contrast_kept": sum(1 for r in done if r.get("contrast_kept")),
+                        "contrast_measured": sum(1 for r in done if "contrast_kept" in r),
+                        "leakage_mean": (sum(abs(r["leakage"]) for r in done) / len(done)) if done else None}
     result = {"settings": {"size": args.size, "steps": args.steps, "refine": args.refine, "renderer": args.renderer,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}

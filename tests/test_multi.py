@@ -166,3 +166,16 @@ def test_cli_geometry_errors_are_one_line(tmp_path, capsys):
     assert "--params" in capsys.readouterr().err
     assert main(["validate", str(tmp_path), str(tmp_path / "0.png"), "--params", str(tmp_path / "p.json")]) == 2
     assert "--index" in capsys.readouterr().err
+
+
+def test_pattern_contrast_finds_the_shift_and_the_ratio():
+    from tilegen_mi.capture.validate import contrast_kept, pattern_contrast
+    from tilegen_mi.data import sample_material
+
+    _, pat = sample_material("tile", 3, res=64)
+    img = (0.2 + 0.6 * torch.roll(pat, (3, -5), (2, 3))).repeat(1, 3, 1, 1)
+    c = pattern_contrast(img, pat)
+    assert c["shift"] == [3, -5] and c["contrast"] == pytest.approx(0.8 / 0.2, rel=1e-4)
+    inv = pattern_contrast(1.0 - img, pat)  # dark bricks, light grout: contrast below 1, same shift
+    assert inv["shift"] == [3, -5] and inv["contrast"] < 1
+    assert contrast_kept(0.66, 0.5) and not contrast_kept(0.66, 1.93) and not contrast_kept(2.0, 3.5)

@@ -29,8 +29,6 @@ _FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "sce
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    d = CaptureOptions()
-    init_help = ", ".join(f"{c} {i}" for c, i in CLASS_INIT.items())
     p.add_argument("photo", nargs="+", help="flash photo (PNG/JPEG display-encoded, or linear EXR); non-square "
                                             "photos are centre-cropped. Several photos (or a MaterialGAN-layout "
                                             "folder) give a multi-photo capture, see docs/multiview.md")
@@ -39,6 +37,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="condition pattern (tile: 1 = brick face, 0 = grout; leather: crease map), square, "
                         "the photo's extent, or an integer multiple of its side for a larger material")
     p.add_argument("--out", required=True, help="output folder (written atomically)")
+    p.add_argument("--scene", dest="scene_list", action="append", default=None,
+                   help="Mitsuba scene XML replacing the flash scene (texture names as in docs/scenes.md); with "
+                        "several photos: once per photo, the photo's camera and point light")
+    p.add_argument("--params", default=None, help="MaterialGAN-layout parameters.json with the photos' geometry")
+    p.add_argument("--leave-out", type=int, default=None,
+                   help="multi-photo: capture without photo K and validate on it (written to OUT/validation)")
+    add_option_arguments(p)
+
+
+def add_option_arguments(p: argparse.ArgumentParser) -> None:
+    """The capture options (every :class:`CaptureOptions` field a user sets, ``--generator``, ``--exposure``,
+    ``--no-tiled`` and ``--export``): ``tilegen capture`` and ``tilegen batch`` take the same ones."""
+    d = CaptureOptions()
+    init_help = ", ".join(f"{c} {i}" for c, i in CLASS_INIT.items())
     p.add_argument("--method", choices=METHODS, default=d.method,
                    help=f"gan: optimise the generator's W+ and noise; pixel: per-pixel maps fitted with a "
                         f"pixel-aligned L1 loss (the baseline); pixel-style: per-pixel maps with the GAN "
@@ -54,12 +66,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(default 1; conditional classes take it from the pattern)")
     p.add_argument("--renderer", choices=RENDERERS, default=d.renderer,
                    help=f"renderer in the loop (default {d.renderer})")
-    p.add_argument("--scene", dest="scene_list", action="append", default=None,
-                   help="Mitsuba scene XML replacing the flash scene (texture names as in docs/scenes.md); with "
-                        "several photos: once per photo, the photo's camera and point light")
-    p.add_argument("--params", default=None, help="MaterialGAN-layout parameters.json with the photos' geometry")
-    p.add_argument("--leave-out", type=int, default=None,
-                   help="multi-photo: capture without photo K and validate on it (written to OUT/validation)")
     p.add_argument("--exposure", choices=EXPOSURES, default="free",
                    help="multi-photo: optimise a per-photo exposure gain (free) or not (default free)")
     p.add_argument("--spp", type=int, default=d.spp, help=f"Mitsuba samples per pixel in the loop (default {d.spp})")

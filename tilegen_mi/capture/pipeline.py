@@ -75,7 +75,9 @@ class CaptureJob:
         photos: photo files, a MaterialGAN-layout folder, or (1, 3, H, W) display tensors (in-memory photos).
         options: :class:`~tilegen_mi.capture.options.CaptureOptions`.
         pattern: pattern file or (1, 1, M, M) tensor (conditional classes).
-        generator: ``--generator`` (file, run folder or folder of per-class models); None: the shipped model.
+        generator: ``--generator`` (file, run folder or folder of per-class models); None: the shipped model;
+            or an already-loaded generator (a :func:`tilegen_mi.nets.load_model` result, so a batch worker
+            loads each generator once for all its captures).
         scenes: Mitsuba scene per photo (several photos) or one scene replacing the flash scene (one photo).
         params: MaterialGAN-layout ``parameters.json`` with the photos' geometry.
         leave_out: index of a photo to leave out of the fit and validate on (written to ``OUT/validation``).
@@ -94,7 +96,7 @@ class CaptureJob:
     photos: Sequence
     options: CaptureOptions = field(default_factory=CaptureOptions)
     pattern: Any = None
-    generator: Optional[str] = None
+    generator: Any = None
     scenes: Sequence[str] = ()
     params: Optional[str] = None
     leave_out: Optional[int] = None
@@ -174,7 +176,8 @@ def preflight(job: CaptureJob) -> Prepared:
     if options.method == "gan":
         from ..nets import load_model
 
-        G = load_model(job.cls, job.generator)[0]
+        loaded = job.generator is not None and not isinstance(job.generator, (str, os.PathLike))
+        G = job.generator if loaded else load_model(job.cls, job.generator)[0]
     return Prepared(out, export, photos, views, held, G)
 
 

@@ -32,7 +32,8 @@ from ..maps.color import tonemap
 from ..maps.resample import resize
 from ..output import OutputFolder
 
-__all__ = ["validate", "compare_images", "highlight_centre", "add_arguments", "run"]
+__all__ = ["validate", "compare_images", "highlight_centre", "pattern_contrast", "contrast_kept", "add_arguments",
+           "run"]
 
 
 def _lum(img: torch.Tensor) -> torch.Tensor:
@@ -50,6 +51,38 @@ def highlight_centre(img: torch.Tensor, plane_size: float = 4.0, top: float = 0.
     cy = float((w * ys).sum() / w.sum().clamp_min(1e-12))
     peak = float(resize(_lum(img.float()), 16, "bilinear").max())
     return ((cx + 0.5) / 32 - 0.5) * plane_size, -((cy + 0.5) / 32 - 0.5) * plane_size, peak
+
+
+def pattern_contrast(img: torch.Tensor, pattern: torch.Tensor) -> dict:
+    """Brick/grout (or leather face/crease) contrast of a display image against its pattern.
+
+    The pattern (1, 1, M, M; > 0.5 = brick face) is resized to the image, then aligned by the circular shift
+    with the strongest absolute correlation between the image's luminance and the pattern (a photo's pattern
+    can be off by a few pixels, a generator can move features by a sub-stride phase); the contrast is mean
+    luminance inside / mean luminance outside.
+
+    Returns:
+        ``{"contrast": inside / outside, "inside", "outside", "shift": [dy, dx], "correlation"}``.
+    """
+    lum = _lum(img.detach().float())[0, 0]
+    n = lum.shape[-1]
+    p = (resize(pattern.detach().float(), n, "bilinear")[0, 0] > 0.5).float()
+    a, b = lum - lum.mean(), p - p.mean()
+    corr = torch.fft.ifft2(torch.fft.fft2(a) * torch.fft.fft2(b).conj()).real / (a.norm() * b.norm()).clamp_min(1e-12)
+    k = int(corr.abs().flatten().argmax())
+    dy, dx = k // n, k % n
+    q = torch.roll(p, (dy, dx), (0, 1)) > 0.5
+    inside, outside = float(lum[q].mean()), float(lum[~q].mean())
+    return {"contrast": inside / max(outside, 1e-6), "inside": inside, "outside": outside,
+            "shift": [int(dy if dy <= n // 2 else dy - n), int(dx if dx <= n // 2 else dx - n)],
+            "correlation": float(corr.flatten()[k])}
+
+
+def contrast_kept(photo_contrast: float, render_contrast: float, factor: float = 1.5) -> bool:
+    """Whether a re-render keeps a photo's pattern contrast: the same side of 1 and within ``factor``."""
+    same_side = (photo_contrast - 1.0) * (render_contrast - 1.0) > 0
+    r = render_contrast / max(photo_contrast, 1e-6)
+    return bool(same_side and 1 / factor <= r <= factor)
 
 
 def compare_images(render_disp: torch.Tensor, photo: torch.Tensor, extractor=None,

@@ -9,9 +9,9 @@ Public API:
 Modules: :mod:`.ops` (tileable ops), :mod:`.generator`, :mod:`.phase` (phase alignment),
 :mod:`.discriminator`, :mod:`.checkpoint`, :mod:`.tiled` (tiled synthesis), :mod:`.memory` (its memory model).
 """
-from .checkpoint import load_generator, load_model, save_generator
+from .checkpoint import file_sha256, load_generator, load_model, model_file, save_generator
 from .discriminator import DiscriminatorConfig, TileDiscriminator
 from .generator import GeneratorConfig, TileGenerator
 
 __all__ = ["TileGenerator", "GeneratorConfig", "TileDiscriminator", "DiscriminatorConfig", "load_generator", "load_model",
-           "save_generator"]
+           "save_generator", "model_file", "file_sha256"]

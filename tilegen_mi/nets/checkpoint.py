@@ -275,6 +275,33 @@ def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | N
     return Path(out_path)
 
 
+def model_target(name: str, generator: str | os.PathLike | None = None) -> str | Path:
+    """What :func:`load_model` loads for ``name`` and ``generator`` (before :func:`resolve_generator_path`):
+    ``name`` without ``generator``; else the generator, or its ``<name>`` model when it is a folder of
+    per-class models.
+
+    Raises:
+        InputFileNotFound: a folder of per-class models without one for ``name``.
+    """
+    if not generator:
+        return name
+    g = Path(generator)
+    if g.is_dir() and not any((g / c).is_file() for c in ("G_ema.safetensors", "checkpoint.safetensors")):
+        inside = [g / f"{name}.safetensors", g / name]
+        found = next((c for c in inside if c.exists()), None)
+        if found is None:
+            raise InputFileNotFound(f"{g}: no generator for {name!r} ({name}.safetensors, {name}/G_ema.safetensors "
+                                    f"or a run folder {name}/); pass a generator file or run folder")
+        return found
+    return g
+
+
+def model_file(name: str, generator: str | os.PathLike | None = None) -> Path:
+    """The file :func:`load_model` reads for ``name`` and ``generator`` (nothing is loaded; its
+    :func:`file_sha256` is the ``sha256`` the loaded generator records)."""
+    return resolve_generator_path(model_target(name, generator))
+
+
 def load_model(name: str, generator: str | os.PathLike | None = None):
     """The generator of every command and of :func:`tilegen_mi.capture.capture`: the one model resolver.
 
@@ -286,17 +313,7 @@ def load_model(name: str, generator: str | os.PathLike | None = None):
     Returns:
         (G, meta) as :func:`load_generator`; ``G.source["name"]`` is ``name``.
     """
-    target = name
-    if generator:
-        g = Path(generator)
-        target = g
-        if g.is_dir() and not any((g / c).is_file() for c in ("G_ema.safetensors", "checkpoint.safetensors")):
-            inside = [g / f"{name}.safetensors", g / name]
-            found = next((c for c in inside if c.exists()), None)
-            if found is None:
-                raise InputFileNotFound(f"{g}: no generator for {name!r} ({name}.safetensors, {name}/G_ema.safetensors "
-                                        f"or a run folder {name}/); pass a generator file or run folder")
-            target = found
+    target = model_target(name, generator)
     try:
         G, meta = load_generator(target)
     except InputFileNotFound:
