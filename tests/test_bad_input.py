@@ -324,6 +324,111 @@ CASES += [
 ]
 
 
+def _params(t: Path, **d) -> None:
+    """A MaterialGAN-layout parameters.json in the case folder (defaults: 2 images, valid)."""
+    base = {"image_size": 6.85, "camera_pos": [0, 0, 17.0], "light_pos": [[0, 0, 17.0], [1, 0, 17.0]],
+            "light_pow": 1500}
+    base.update(d)
+    (t / "parameters.json").write_text(json.dumps(base))  # float("inf") is written as Infinity, as JS tools do
+
+
+def _latent(t: Path, **meta_changes) -> None:
+    """A capture folder whose latent.safetensors has ``meta_changes`` applied (a tiny real stone capture)."""
+    from tilegen_mi.capture.latent import save_latent
+    from tilegen_mi.nets import load_generator
+
+    G, _ = load_generator("stone")
+    ws = G.w_avg.detach().view(1, 1, -1).repeat(1, G.num_ws, 1)
+    noise = G.make_noise(1, 64, generator=torch.Generator().manual_seed(0))
+    lat = {"ws": ws, "noise": noise, "phase": None, "pattern": None}
+    nan_ws = meta_changes.pop("nan_ws", False)
+    if nan_ws:
+        lat["ws"] = ws.clone().fill_(float("nan"))
+    d = t / "cap"
+    d.mkdir()
+    save_latent(d / "latent.safetensors", lat, "stone", G.source, None, 2.0, 1.0, {})
+    if meta_changes:  # edit the metadata as a user might
+        from tilegen_mi.nets.checkpoint import load_tensors, save_tensors
+
+        tensors, meta = load_tensors(d / "latent.safetensors")
+        meta.update(meta_changes)
+        save_tensors(d / "latent.safetensors", tensors, meta)
+    (d / "run.json").write_text("{}")
+
+
+PP = ["{A}/photo.png", "{A}/photo.png"]
+CASES += [
+    # geometry files (parameters.json)
+    C("params-3-lights-2-photos", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json", "--out",
+                                   "{T}/o"], ("light_pos", "3 entries", "2 images"),
+      setup=lambda t: _params(t, light_pos=[[0, 0, 17], [1, 0, 17], [2, 0, 17]])),
+    C("params-3-lights-2-photos-leave-out", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json",
+                                             "--leave-out", "1", "--out", "{T}/o"], ("light_pos", "3 entries"),
+      setup=lambda t: _params(t, light_pos=[[0, 0, 17], [1, 0, 17], [2, 0, 17]])),
+    C("params-image-size-infinity", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json", "--out",
+                                     "{T}/o"], ("image_size", "finite"), setup=lambda t: _params(t, image_size=float("inf"))),
+    C("params-image-size-true", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json", "--out",
+                                 "{T}/o"], ("image_size", "True"), setup=lambda t: _params(t, image_size=True)),
+    C("params-light-pos-string", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json", "--out",
+                                  "{T}/o"], ("light_pos", "3 finite numbers"),
+      setup=lambda t: _params(t, light_pos=[[0, 0, 17], "up there"])),
+    C("params-light-pow-negative", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json", "--out",
+                                    "{T}/o"], ("light_pow", "positive"), setup=lambda t: _params(t, light_pow=-1000)),
+    C("params-light-pow-zero", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json", "--out",
+                                "{T}/o"], ("light_pow", "positive"), setup=lambda t: _params(t, light_pow=0)),
+    C("params-camera-on-the-plane", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json", "--out",
+                                     "{T}/o"], ("above the plane",),
+      setup=lambda t: _params(t, camera_pos=[0, 0, 0.0001])),
+    C("params-light-pow-huge", ["capture", *PP, "--class", "stone", "--params", "{T}/parameters.json", "--out",
+                                "{T}/o"], ("light_pow", "1e+30"), setup=lambda t: _params(t, light_pow=1e30)),
+    C("validate-params-light-pos-string", ["validate", "{A}/mat", PH, "--params", "{T}/parameters.json", "--index",
+                                           "1", "--out", "{T}/v"], ("light_pos",),
+      setup=lambda t: _params(t, light_pos=[[0, 0, 17], "up"])),
+    # environment settings
+    C("env-min-free-not-a-number", ["capture", PH, "--class", "stone", "--out", "{T}/o"], ("TILEGEN_MIN_FREE_MB",),
+      env={"TILEGEN_MIN_FREE_MB": "abc"}),
+    C("env-min-free-nan", ["generate", "stone", "--seeds", "0", "--out", "{T}/o"], ("TILEGEN_MIN_FREE_MB",),
+      env={"TILEGEN_MIN_FREE_MB": "nan"}),
+    C("env-max-pixels-not-a-number", ["capture", PH, "--class", "stone", "--out", "{T}/o"], ("TILEGEN_MAX_PIXELS",),
+      env={"TILEGEN_MAX_PIXELS": "abc"}),
+    # numbers bounded by what the machine can do
+    C("render-res-huge", ["render", "{A}/mat", "--res", "100000", "--out", "{T}/r.png"], ("--res", "16384")),
+    C("render-spp-huge", ["render", "{A}/mat", "--spp", "2000000000", "--out", "{T}/r.png"], ("--spp",)),
+    C("export-tile-huge", ["export", "{A}/mat", "--tile", "1000000000", "--out", "{T}/e"], ("--tile", "4096")),
+    C("dataset-res-huge", ["dataset", "stone", "--res", "1000000", "--out", "{T}/ds"], ("--res", "4096")),
+    C("dataset-sheet-cell-0", ["dataset", "stone", "--sheet-cell", "0", "--out", "{T}/ds"], ("--sheet-cell",)),
+    C("dataset-sheet-count-negative", ["dataset", "stone", "--sheet-count", "-3", "--out", "{T}/ds"],
+      ("--sheet-count",)),
+    C("generate-seeds-huge", ["generate", "stone", "--seeds", "0-99999999999", "--out", "{T}/g"], ("0-99999999999",)),
+    C("generate-truncation-huge", ["generate", "stone", "--seeds", "0", "--truncation", "1e308", "--out", "{T}/g"],
+      ("--truncation",)),
+    C("validate-light-scale-nan", ["validate", "{A}/mat", PH, "--light-scale", "nan", "--renderer", "builtin",
+                                   "--out", "{T}/v"], ("--light-scale",)),
+    C("validate-light-scale-negative", ["validate", "{A}/mat", PH, "--light-scale", "-3", "--renderer", "builtin",
+                                        "--out", "{T}/v"], ("--light-scale",)),
+    C("validate-out-is-file", ["validate", "{A}/mat", PH, "--renderer", "builtin", "--out", "{A}/a_file.txt"],
+      ("--out", "a file")),
+    # shipped scene parts name parts, never paths
+    C("render-bsdf-path", ["render", "{A}/mat", "--bsdf", "../../../../tmp/x/mat", "--out", "{T}/r.png"],
+      ("--bsdf", "lambert_ggx")),
+    C("render-bsdf-unknown", ["render", "{A}/mat", "--bsdf", "velvet", "--out", "{T}/r.png"], ("--bsdf", "velvet")),
+    C("render-light-xml", ["render", "{A}/mat", "--light", "point.xml", "--out", "{T}/r.png"], ("--light",)),
+    C("render-scene-device", ["render", "{A}/mat", "--scene", "/dev/zero", "--out", "{T}/r.png"],
+      ("/dev/zero", "not a regular file")),
+    C("render-scene-folder", ["render", "{A}/mat", "--scene", "{A}/foreign", "--out", "{T}/r.png"],
+      ("foreign", "folder")),
+    # latents edited by hand
+    C("edit-latent-nan-ws", ["edit", "{T}/cap", "--no-tiled", "--out", "{T}/e"], ("latent", "NaN"),
+      setup=lambda t: _latent(t, nan_ws=True)),
+    C("edit-latent-light-scale-text", ["edit", "{T}/cap", "--no-tiled", "--out", "{T}/e"], ("light_scale", "abc"),
+      setup=lambda t: _latent(t, light_scale="abc")),
+    C("edit-latent-height-scale-negative", ["edit", "{T}/cap", "--no-tiled", "--out", "{T}/e"], ("height_scale",),
+      setup=lambda t: _latent(t, height_scale=-50.0)),
+    C("edit-latent-class-edited", ["edit", "{T}/cap", "--no-tiled", "--out", "{T}/e"], ("metal", "stone"),
+      setup=lambda t: _latent(t, **{"class": "metal"})),
+]
+
+
 # ------------------------------------------------------------------------------------------------
 # running a case
 # ------------------------------------------------------------------------------------------------
@@ -565,3 +670,46 @@ def test_png16_12mpx_paeth_decodes_in_seconds(tmp_path):
     dt = time.perf_counter() - t0
     assert np.array_equal(np.rint(arr * 65535).astype(np.uint16), img)
     assert dt < 15, dt
+
+
+def _png16_with_tail(path: Path, side: int, tail_bytes: int) -> None:
+    """A 16-bit RGB PNG whose IDAT stream inflates to the image plus ``tail_bytes`` zeros (a decompression bomb
+    when the tail is large): compressed in pieces, so the test never holds the inflated data."""
+    from tilegen_mi.maps.png import PNG_MAGIC
+
+    rows = b"".join(b"\x00" + np.full((side, 3), 30000, ">u2").tobytes() for _ in range(side))
+    z = zlib.compressobj(9)
+    parts = [z.compress(rows)]
+    block = bytes(1 << 20)
+    for _ in range(tail_bytes >> 20):
+        parts.append(z.compress(block))
+    parts.append(z.flush())
+
+    def chunk(t, d):
+        return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d) & 0xFFFFFFFF)
+    ihdr = struct.pack(">IIBBBBB", side, side, 16, 2, 0, 0, 0)
+    path.write_bytes(PNG_MAGIC + chunk(b"IHDR", ihdr) + chunk(b"IDAT", b"".join(parts)) + chunk(b"IEND", b""))
+
+
+def test_decompression_bomb_is_refused_within_normal_memory(tmp_path):
+    """A 64x64 16-bit PNG whose data inflates to 1.5 GB is refused, with a peak memory no more than twice that of
+    reading a normal 512x512 16-bit photo (both measured with tracemalloc)."""
+    import tracemalloc
+
+    from tilegen_mi.errors import InputError
+    from tilegen_mi.maps import load_photo
+
+    normal = tmp_path / "normal.png"
+    _png16_with_tail(normal, 512, 0)
+    bomb = tmp_path / "bomb.png"
+    _png16_with_tail(bomb, 64, 1536 << 20)
+    assert bomb.stat().st_size < 4 << 20
+    tracemalloc.start()
+    load_photo(normal)
+    peak_normal = tracemalloc.get_traced_memory()[1]
+    tracemalloc.reset_peak()
+    with pytest.raises(InputError, match="decompression bomb"):
+        load_photo(bomb)
+    peak_bomb = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak_bomb <= 2 * peak_normal, (peak_bomb, peak_normal)

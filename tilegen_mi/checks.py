@@ -11,8 +11,9 @@ __all__ = ["SEEDS_HINT", "parse_seeds", "check_positive", "check_finite", "check
 SEEDS_HINT = "use e.g. '0-7' or '1,4,10-12'"
 
 
-def parse_seeds(spec: str | int | Iterable[int]) -> list[int]:
-    """``"0-7"`` -> [0..7]; ``"1,4,10-12"`` -> [1, 4, 10, 11, 12]; ints and lists pass through."""
+def parse_seeds(spec: str | int | Iterable[int], max_count: int = 100_000) -> list[int]:
+    """``"0-7"`` -> [0..7]; ``"1,4,10-12"`` -> [1, 4, 10, 11, 12]; ints and lists pass through. More than
+    ``max_count`` seeds are refused before any list is built."""
     if isinstance(spec, int):
         return [spec]
     if not isinstance(spec, str):
@@ -28,6 +29,9 @@ def parse_seeds(spec: str | int | Iterable[int]) -> list[int]:
                 a, b = int(a), int(b)
                 if b < a:
                     raise InputError(f"bad seed range {part!r}: end before start; {SEEDS_HINT}")
+                if len(out) + b - a + 1 > max_count:
+                    raise InputError(f"seed range {part!r} holds {b - a + 1} seeds, more than {max_count} in one "
+                                     f"run; use several runs (e.g. --seeds 0-{max_count - 1})")
                 out.extend(range(a, b + 1))
             else:
                 out.append(int(part))

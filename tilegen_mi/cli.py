@@ -15,6 +15,7 @@ COMMANDS = {
     "train": ("tilegen_mi.training.cli", "train a tileable generator"),
     "generate": ("tilegen_mi.generate", "generate material folders from a trained model"),
     "capture": ("tilegen_mi.capture.cli", "capture a tileable material from one flash photo"),
+    "batch": ("tilegen_mi.batch.cli", "capture a whole photo collection, resumably, locally or on a Ray cluster"),
     "edit": ("tilegen_mi.edit", "regenerate a capture with a new or larger pattern or size"),
     "validate": ("tilegen_mi.capture.validate", "render a capture in a photo's geometry and compare it with the photo"),
     "demo": ("tilegen_mi.demo", "run the main job on embedded defaults"),
@@ -58,7 +59,11 @@ def main(argv=None) -> int:
     """Parse and dispatch. A :class:`~tilegen_mi.errors.TilegenError` (a user error: bad input, option or
     output path) prints one line ``tilegen CMD: error: MESSAGE`` and exits with its ``exit_code`` (2); Ctrl-C
     exits with 130. Any other exception is a bug and keeps its traceback."""
-    p = build_parser()
+    try:  # building the parser imports every command (torch, ...): an early Ctrl-C is one line too
+        p = build_parser()
+    except KeyboardInterrupt:
+        print("tilegen: interrupted", file=sys.stderr)
+        return 130
     args = p.parse_args(argv)
     if not getattr(args, "command", None):
         p.print_help()

@@ -132,14 +132,17 @@ def cache_info(checks: list) -> dict:
                 writable = True
         except OSError:
             writable = False
-    else:  # Dr.Jit creates it: the nearest existing parent must be writable
+    elif path.exists() or path.is_symlink():  # a file (or a broken link) where the folder must be
+        writable = False
+    else:  # Dr.Jit creates it: the nearest existing parent must be a writable folder
         p = path.parent
         while not p.exists() and p != p.parent:
             p = p.parent
-        writable = os.access(p, os.W_OK | os.X_OK)
+        writable = p.is_dir() and os.access(p, os.W_OK | os.X_OK)
     n = sum(1 for _ in path.iterdir()) if exists and os.access(path, os.R_OK) else 0
     _check(checks, "kernel cache", writable,
-           f"{path} ({'exists' if exists else 'will be created'}, {n} entries, "
+           f"{path} ({'exists' if exists else ('is a file, not a folder' if path.exists() else 'will be created')}, "
+           f"{n} entries, "
            f"{'writable' if writable else 'NOT writable'}; from {'DRJIT_CACHE_DIR' if env else 'default'})",
            f"export DRJIT_CACHE_DIR to a writable folder (e.g. {Path.cwd() / '.drjit_cache'})")
     return {"path": str(path), "source": "DRJIT_CACHE_DIR" if env else "default", "exists": exists,

@@ -99,6 +99,10 @@ def latent_generator(meta: dict, generator: Optional[str] = None):
         if want and got != want:
             seen.append(f"{G.source['path']} (sha256 {got[:12]})")
             continue
+        gcls, lcls = getattr(G.cfg, "material_class", None), meta.get("class")
+        if gcls and lcls and gcls != lcls:
+            raise InputError(f"the latent says class {lcls!r} but its generator {G.source['path']} is a {gcls!r} "
+                             f"model; restore the latent's 'class' ({gcls!r}) or capture again")
         return G
     if seen:
         raise InputError(f"the capture's generator (sha256 {want[:12]}, {src.get('path')}) is not available: "

@@ -51,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                                        "all, or a comma list) into OUT/export/<material>/")
 
 
+#: the most materials one `tilegen generate` writes (each is a folder of maps and previews)
+MAX_SEEDS = 10000
+
 #: Largest side of the material that the flash and tiled previews are rendered from (bigger materials are
 #: area-downsampled for the previews only; the maps are written at full size).
 PREVIEW_MAX = 2048
@@ -161,6 +164,9 @@ def run(args) -> int:
     from .checks import check_finite  # before any work: options, the output folder
 
     check_finite(("--truncation", args.truncation))
+    if not -2.0 <= args.truncation <= 2.0:
+        raise InputError(f"--truncation {args.truncation:g}: psi must be within [-2, 2] (1 = none, 0.7 typical, 0 = "
+                         f"the mean material)")
     for flag, value in (("--size", args.size), ("--tiled-res", args.tiled_res), ("--spp", args.spp)):
         if value is not None and value < 1:
             raise InputError(f"{flag} must be a positive integer, got {value}")
@@ -178,6 +184,9 @@ def run(args) -> int:
     cfg = G.cfg
     cls = cfg.material_class or Path(args.material_class).stem
     seeds = parse_seeds(args.seeds)
+    if len(seeds) > MAX_SEEDS:
+        raise InputError(f"--seeds {args.seeds}: {len(seeds)} materials, more than {MAX_SEEDS} in one run; split it "
+                         f"into several runs (e.g. --seeds 0-{MAX_SEEDS - 1})")
     pattern, pattern_source = None, None
     if args.pattern:
         if not cfg.conditional:

@@ -77,6 +77,9 @@ KINDS: dict[str, OutputKind] = {
     "validation": OutputKind("validation output", ("validate.json",), frozenset({"validate.json", "validate.png"})),
     "export": OutputKind("export folder"),  # exports into any folder; replaces only the files it writes
     "dataset": OutputKind("dataset", ("manifest.json",), run_folder=True),
+    # a batch folder: one capture folder per photo (each written in its own swap), summary.json, index.html
+    "batch": OutputKind("batch output", ("summary.json",), frozenset({"summary.json", "index.html", "contact.png"}),
+                        run_folder=True),
     "run": OutputKind("training run", ("options.json", "checkpoint.safetensors"), run_folder=True),
 }
 
@@ -96,7 +99,7 @@ def min_free_mb() -> float:
     except ValueError:
         v = float("nan")
     if not (math.isfinite(v) and v >= 0):
-        raise InputError(f"TILEGEN_MIN_FREE_MB={raw!r} is not a number of megabytes >= 0; set e.g. "
+        raise InputError(f"TILEGEN_MIN_FREE_MB={raw!r} is not a number of megabytes >= 0; use e.g. "
                          f"TILEGEN_MIN_FREE_MB={DEFAULT_MIN_FREE_MB:g} or unset it")
     return v
 

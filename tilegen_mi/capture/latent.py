@@ -15,6 +15,7 @@ JSON metadata (in the header under ``"tilegen"`` and in the ``latent.json`` side
 """
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Optional
@@ -97,5 +98,19 @@ def load_latent(folder: str | os.PathLike) -> dict:
     missing = [f"noise.{i}" for i in range(n) if f"noise.{i}" not in tensors]
     if missing or (meta.get("conditional") and "pattern" not in tensors):
         raise InputError(f"{f}: incomplete latent (missing {missing or ['pattern']}); re-run the capture")
+    bad = [k for k in ("ws", "pattern", *(f"noise.{i}" for i in range(n))) if k in tensors
+           and not bool(torch.isfinite(tensors[k].float()).all())]
+    if bad:
+        raise InputError(f"{f}: latent tensors {bad} hold NaN or Inf; restore the file or re-run the capture")
+    for key, default in (("height_scale", None), ("light_scale", 1.0)):
+        v = meta.get(key, default)
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0 < v < 1e6):
+            raise InputError(f"{f}: latent '{key}' must be a positive finite number, got {v!r}; restore the file "
+                             f"or re-run the capture")
+    from ..classes import CLASSES
+
+    if meta.get("class") not in CLASSES:
+        raise InputError(f"{f}: latent 'class' must be one of {CLASSES}, got {meta.get('class')!r}; restore the "
+                         f"file or re-run the capture")
     return {"ws": tensors["ws"], "noise": [tensors[f"noise.{i}"] for i in range(n)],
             "phase": tensors.get("phase"), "pattern": tensors.get("pattern"), "meta": meta, "path": f}

@@ -171,9 +171,7 @@ def photos_and_views(photo_args: Sequence[str], scenes: Optional[Sequence[str]],
     if params is not None and scenes:
         raise InputError("give either --scene (one per photo) or --params, not both")
     if params is not None:
-        views = views_from_params(params, names=[p.name for p in paths])
-        if len(views) != len(paths):
-            raise InputError(f"--params {params}: {len(views)} light positions for {len(paths)} photos")
+        views = views_from_params(params, n_images=len(paths), names=[p.name for p in paths])
         return paths, views
     if scenes:
         if len(scenes) != len(paths):

@@ -23,7 +23,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import torch
 
-from ..errors import InputError, InputFileNotFound
+from ..errors import InputError, InputFileNotFound, SceneError
 from ..output import OutputFolder
 from .options import CaptureOptions, CaptureResult
 
@@ -137,7 +137,7 @@ def preflight(job: CaptureJob) -> Prepared:
         TilegenError: one line naming the input and the fix.
     """
     from ..export import check_export_formats
-    from ..render.scenes import check_scene
+    from ..render.scenes import check_scene, resolve_scene
 
     options = job.options.validate()
     if not job.photos:
@@ -160,9 +160,10 @@ def preflight(job: CaptureJob) -> Prepared:
     else:
         scene = job.scenes[0] if job.scenes else options.scene
         if scene is not None:
-            if not os.path.isfile(scene):
-                raise InputFileNotFound(f"--scene {scene}: no such scene file; check the path (scene files: "
-                                        f"docs/scenes.md)")
+            try:  # a missing file, a folder or a device: one line naming the option
+                resolve_scene(scene)
+            except (InputFileNotFound, SceneError) as e:
+                raise type(e)(f"--scene: {e}") from None
             job.options = options = dataclasses.replace(options, scene=str(scene)).validate()
         if options.renderer == "mitsuba":
             check_scene(options.scene or "flash")

@@ -21,6 +21,7 @@ Writes ``validate.json`` and ``validate.png`` (photo | render | 4 x |difference|
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Optional
@@ -152,6 +153,10 @@ def validate(capture_dir, photo, view, out_dir: Optional[str] = None, renderer: 
         photo = load_photo(photo, size=n)
     else:
         photo_name = "<tensor>"
+    if light_scale is not None and not (isinstance(light_scale, (int, float)) and math.isfinite(light_scale)
+                                        and light_scale > 0):
+        raise InputError(f"--light-scale must be a positive finite number (1 = the capture's flash power), got "
+                         f"{light_scale!r}")
     ls = light_scale if light_scale is not None else float(meta.get("light_scale") or
                                                            (meta.get("capture") or {}).get("light_scale") or 1.0)
     window = mat.map_tensors(lambda t: t[..., :n, :n]) if mat.size != (n, n) else mat

@@ -77,9 +77,20 @@ def flash_view(name: str = "flash") -> View:
     return View(CAMERA_POS, None, FLASH_INTENSITY, name=name)
 
 
+#: a light or camera closer to the plane than this fraction of its side is a degenerate geometry
+MIN_HEIGHT = 0.01
+#: the largest light power accepted from a parameters file (a flash is ~1e3 in the MaterialGAN layout's units)
+MAX_POWER = 1e9
+
+
+def _number(x) -> bool:
+    """A real number given as a JSON number (``true``/``false`` are not numbers here)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def _vec3(v, what: str, where: str) -> tuple:
     try:
-        t = tuple(float(x) for x in v)
+        t = tuple(float(x) for x in v) if all(_number(x) for x in v) else ()
     except TypeError:
         t = ()
     if len(t) != 3 or not all(math.isfinite(x) for x in t):
@@ -144,15 +155,23 @@ def _per_image(value, n: int, key: str, where: str, kind: str):
                                  f"image (or a single [x, y, z] for all)")
             return [_vec3(v, key, where) for v in value]
         return [_vec3(value, key, where)] * n
-    # power: scalar, RGB, per image scalar or per image RGB
-    if isinstance(value, (int, float)):
-        return [float(value)] * n
-    if isinstance(value, (list, tuple)):
-        if len(value) == n and all(isinstance(v, (int, float, list, tuple)) for v in value):  # per image first
-            return [float(v) if isinstance(v, (int, float)) else _vec3(v, key, where) for v in value]
-        if len(value) == 3 and all(isinstance(v, (int, float)) for v in value):
-            return [tuple(float(v) for v in value)] * n
-    raise InputError(f"{where}: '{key}' must be a number, an RGB triple or one of those per image, got {value!r}")
+    # power: scalar, RGB, per image scalar or per image RGB; every value finite and positive
+    out = None
+    if _number(value):
+        out = [float(value)] * n
+    elif isinstance(value, (list, tuple)):
+        if len(value) == n and all(_number(v) or isinstance(v, (list, tuple)) for v in value):  # per image first
+            out = [float(v) if _number(v) else _vec3(v, key, where) for v in value]
+        elif len(value) == 3 and all(_number(v) for v in value):
+            out = [tuple(float(v) for v in value)] * n
+    if out is None:
+        raise InputError(f"{where}: '{key}' must be a number, an RGB triple or one of those per image, got {value!r}")
+    for v in out:
+        vals = v if isinstance(v, tuple) else (v,)
+        if not all(math.isfinite(x) and 0 < x <= MAX_POWER for x in vals):
+            raise InputError(f"{where}: '{key}' must be positive and at most {MAX_POWER:g} (a flash's power in the "
+                             f"layout's units, e.g. 1500), got {value!r}")
+    return out
 
 
 def views_from_params(path: str | os.PathLike, n_images: Optional[int] = None,
@@ -180,10 +199,13 @@ def views_from_params(path: str | os.PathLike, n_images: Optional[int] = None,
         if k not in d:
             raise InputError(f"--params {p}: missing '{k}' (needs image_size, camera_pos, light_pos, light_pow)")
     side = d["image_size"]
-    if not isinstance(side, (int, float)) or not side > 0:
-        raise InputError(f"--params {p}: 'image_size' (plane side in cm) must be a positive number, got {side!r}")
+    if not _number(side) or not math.isfinite(side) or not side > 0:
+        raise InputError(f"--params {p}: 'image_size' (plane side in cm) must be a positive finite number, got "
+                         f"{side!r}")
     lp = d["light_pos"]
-    n = n_images if n_images is not None else (len(lp) if lp and isinstance(lp[0], (list, tuple)) else 1)
+    if not isinstance(lp, (list, tuple)) or not lp:
+        raise InputError(f"--params {p}: 'light_pos' must be [x, y, z] or one [x, y, z] per image, got {lp!r}")
+    n = n_images if n_images is not None else (len(lp) if isinstance(lp[0], (list, tuple)) else 1)
     s = PLANE_SIZE / float(side)
     cams = _per_image(d.get("camera_pos", [0.0, 0.0, float(side)]), n, "camera_pos", str(p), "vec3")
     lights = _per_image(lp, n, "light_pos", str(p), "vec3")
@@ -194,9 +216,12 @@ def views_from_params(path: str | os.PathLike, n_images: Optional[int] = None,
         inten = pw * s * s if isinstance(pw, float) else tuple(v * s * s for v in pw)
         views.append(View(tuple(v * s for v in cams[k]), tuple(v * s for v in lights[k]), inten,
                           name=(names[k] if names else f"{k:02d}"), source={"params": str(p), "index": k}))
+    low = MIN_HEIGHT * PLANE_SIZE
     for v in views:
-        if v.camera_pos[2] <= 0 or v.light[2] <= 0:
-            raise InputError(f"--params {p}: image {v.name}: camera and light must be above the plane (z > 0)")
+        if v.camera_pos[2] < low or v.light[2] < low:
+            raise InputError(f"--params {p}: image {v.name}: camera and light must be above the plane, at least "
+                             f"{MIN_HEIGHT:g} x image_size ({MIN_HEIGHT * float(side):g} cm), got camera z "
+                             f"{v.camera_pos[2] / s:g}, light z {v.light[2] / s:g}")
     return views
 
 

@@ -75,8 +75,8 @@ def write_dataset(cls: str, count: int, res: int, seed: int, out, pattern_mode: 
 
     if count < 1:
         raise InputError(f"--count must be >= 1, got {count}")
-    if res < 16:
-        raise InputError(f"--res must be >= 16, got {res}")
+    if not 16 <= res <= 4096:
+        raise InputError(f"--res must be from 16 to 4096 pixels (training uses 64-256), got {res}")
     if pattern_mode == "color" and cls != "tile":
         raise InputError("--pattern color is only defined for the tile class")
     folder = OutputFolder(out, "dataset").check()
@@ -160,6 +160,10 @@ def run(args) -> int:
     import torch
 
     check_threads(args.threads)
+    if args.sheet_count < 0:
+        raise InputError(f"--sheet-count must be >= 0 (0 = no contact sheet), got {args.sheet_count}")
+    if not 16 <= args.sheet_cell <= 1024:
+        raise InputError(f"--sheet-cell must be a cell size from 16 to 1024 pixels, got {args.sheet_cell}")
     OutputFolder(args.out, "dataset").check()  # before any work
     torch.set_num_threads(args.threads)
     man = write_dataset(args.cls, args.count, args.res, args.seed, args.out, pattern_mode=args.pattern,

@@ -100,7 +100,14 @@ def check_tile(tile) -> int:
         raise InputError(f"--tile must be a whole number >= 1, got {tile!r}.") from None
     if n < 1 or n != float(tile):
         raise InputError(f"--tile must be a whole number >= 1, got {tile!r}.")
+    if n > MAX_TILE:
+        raise InputError(f"--tile {n}: at most {MAX_TILE} repeats per side (texture coordinates beyond that lose "
+                         f"precision in 32-bit floats); use --tile {MAX_TILE} or less")
     return n
+
+
+#: the most repeats per side an export's texture coordinates hold precisely
+MAX_TILE = 4096
 
 
 def relief_depth(source: Source, tile: int = 1) -> float:

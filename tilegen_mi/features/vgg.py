@@ -130,8 +130,12 @@ def load_state_dict_file(path: str | os.PathLike) -> dict:
             return load_file(str(path))
         state = torch.load(str(path), map_location="cpu", weights_only=True)
     except Exception as e:  # corrupt file, pickled objects, ...
-        raise InputError(f"cannot read VGG19 weights {path}: {e.__class__.__name__}: {e}. Expected a tensor "
-                         f"state dict saved with torch.save(model.state_dict()) or safetensors.") from e
+        # PyTorch's own message advises weights_only=False, i.e. running the file's code: never repeat that
+        why = ("it holds pickled Python objects beyond tensors, which are never loaded (they could run code)"
+               if "weights_only" in str(e) or "Unsupported global" in str(e) else
+               f"{e.__class__.__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+        raise InputError(f"cannot read VGG19 weights {path}: {why}; pass a tensor state dict (torchvision's "
+                         f"vgg19 .pth saved with torch.save(model.state_dict())) or a .safetensors file") from None
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
     return state

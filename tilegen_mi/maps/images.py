@@ -47,10 +47,14 @@ LUMA = (0.299, 0.587, 0.114)
 
 def check_pixels(path, width: int, height: int) -> None:
     """Refuse an image over :data:`MAX_PIXELS` (or ``TILEGEN_MAX_PIXELS``) before decoding it."""
+    raw = os.environ.get("TILEGEN_MAX_PIXELS")
     try:
-        limit = int(float(os.environ.get("TILEGEN_MAX_PIXELS", MAX_PIXELS)))
-    except ValueError:
-        limit = MAX_PIXELS
+        limit = MAX_PIXELS if raw is None or not raw.strip() else int(float(raw))
+    except (ValueError, OverflowError):
+        limit = 0
+    if limit < 1:
+        raise InputError(f"TILEGEN_MAX_PIXELS={raw!r} is not a positive number of pixels; use e.g. "
+                         f"TILEGEN_MAX_PIXELS={MAX_PIXELS} or unset it")
     if width * height > limit:
         raise bad_file(path, f"is {width}x{height} = {width * height / 1e6:.1f} Mpx, over the {limit / 1e6:.0f} Mpx "
                              f"limit", "downscale it first (captures use a few hundred pixels) or raise "

@@ -1,7 +1,9 @@
 """PNG structure checks and our own 16-bit decoder and encoder.
 
 Pillow opens 16-bit grey PNGs as ``"I;16"`` but silently reduces 16-bit RGB/RGBA to 8 bits, so those are
-decoded here (:func:`decode_png16`). :func:`read_chunks` checks every chunk length and CRC first, so a
+decoded here (:func:`decode_png16`; kept rather than adding OpenCV, a large dependency, for this one format).
+It inflates at most the bytes the image header allows, so a decompression bomb (a small file whose data
+inflates to gigabytes) is refused after inflating one image's worth. :func:`read_chunks` checks every chunk length and CRC first, so a
 truncated or corrupt file is an error, never a silently partial image. :func:`encode_png` writes 8- and
 16-bit grey, grey+alpha, RGB and RGBA.
 """
@@ -111,12 +113,17 @@ def decode_png16(path, chunks, hdr) -> np.ndarray:
     """(H, W, C) uint16 from a non-interlaced 16-bit PNG."""
     if hdr["interlace"]:
         raise bad_file(path, "interlaced 16-bit colour PNGs are not supported", "re-save it without interlacing")
-    try:
-        raw = zlib.decompress(b"".join(p for t, p in chunks if t == b"IDAT"))
-    except zlib.error as e:
-        raise bad_file(path, f"PNG image data is corrupt ({e})") from None
     c = CHANNELS[hdr["color_type"]]
     w, h = hdr["width"], hdr["height"]
+    need = h * (1 + w * c * 2)  # filter byte + samples per row: all the image can hold
+    try:  # inflate at most one byte more than the image needs: a decompression bomb never inflates
+        z = zlib.decompressobj()
+        raw = z.decompress(b"".join(p for t, p in chunks if t == b"IDAT"), need + 1)
+    except zlib.error as e:
+        raise bad_file(path, f"PNG image data is corrupt ({e})") from None
+    if len(raw) > need:
+        raise bad_file(path, f"its compressed data inflates to more than the {w}x{h} image holds ({need} bytes): "
+                             f"a decompression bomb or a damaged file", "re-save it with an image editor")
     flat = unfilter(path, raw, h, w * c * 2, c * 2)
     return flat.view(">u2").reshape(h, w, c).astype(np.uint16)
 

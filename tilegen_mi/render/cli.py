@@ -18,6 +18,10 @@ from pathlib import Path
 from ..errors import InputError, SceneError
 
 
+#: the largest image side and samples per pixel `tilegen render` accepts (Dr.Jit indexes samples in 32 bits)
+MAX_RES = 16384
+MAX_SPP = 65536
+
 def add_arguments(p) -> None:
     p.add_argument("material", help="material folder (albedo/height/roughness[/metallic] maps + material.json)")
     p.add_argument("--out", required=True, help="output image: .exr (linear) or .png/.jpg (tone-mapped)")
@@ -53,7 +57,7 @@ def run(args) -> int:
 
     from ..maps import load_material, save_image
     from ..maps.io import check_height_scale
-    from .scenes import check_scene, resolve_scene, scene_defaults
+    from .scenes import check_part_name, check_scene, resolve_scene, scene_defaults
 
     torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
     out = Path(args.out)
@@ -64,6 +68,11 @@ def run(args) -> int:
     from ..output import check_output_file  # before any work: options, the output file
     from ..checks import check_positive
     check_output_file(out, "--out"), check_positive(("--res", args.res), ("--spp", args.spp))
+    if args.res is not None and args.res > MAX_RES:
+        raise InputError(f"--res {args.res}: at most {MAX_RES} pixels per side; use --res {MAX_RES} or less")
+    if args.spp is not None and args.spp > MAX_SPP:
+        raise InputError(f"--spp {args.spp}: at most {MAX_SPP} samples per pixel (noise falls as 1/sqrt(spp)); use "
+                         f"--spp 1024 or less")
     used = "built-in flash renderer (lambert_ggx model, co-located point light)"
     if args.renderer == "mitsuba":  # resolve the scene, its includes and files before loading the maps
         scene = args.scene or ("preview" if args.tile > 1 else "flash")
@@ -71,6 +80,7 @@ def run(args) -> int:
         params = _parse_sets(args.set)
         for name, value in (("light", args.light), ("bsdf", args.bsdf)):
             if value is not None:
+                check_part_name(name, value, scene)
                 if name not in declared:
                     raise SceneError(f"--{name} {value}: scene {resolve_scene(scene)} declares no '{name}' "
                                      f"parameter (no <default name=\"{name}\">); edit the XML instead or add "
@@ -83,7 +93,7 @@ def run(args) -> int:
         elif args.tile > 1:
             raise SceneError(f"--tile {args.tile}: scene {resolve_scene(scene)} declares no 'tile' parameter; "
                              f"use --scene preview, see docs/scenes.md")
-        info = check_scene(scene, params)
+        info = check_scene(scene, params)  # the shipped scenes' includes never leave the scene search path
         files = {p.parent.name: p for p in info["includes"]}
         used = (f"scene {info['path']}; bsdf {info['bsdf'] or '(in the XML)'}"
                 + (f" ({files['bsdfs']})" if "bsdfs" in files else "")

@@ -52,8 +52,21 @@ def resolve_scene(scene: str | os.PathLike | None) -> Path:
             raise InputFileNotFound(f"shipped scene {path} not found: the installation lacks its scenes; "
                                     f"reinstall tilegen_mi (`pip install .` builds them into the wheel) and run "
                                     f"`tilegen doctor`")
+        if path.is_dir():
+            raise SceneError(f"scene {path} is a folder; pass its XML file (e.g. {path / 'flash.xml'}) or one of "
+                             f"{BUILTIN_SCENES}")
+        if path.exists():
+            raise SceneError(f"scene {path} is not a regular file (a device or pipe?); pass a Mitsuba XML file or "
+                             f"one of {BUILTIN_SCENES}")
         raise InputFileNotFound(f"scene file {path} not found; pass one of {BUILTIN_SCENES} or an XML path")
+    if path.stat().st_size > MAX_SCENE_BYTES:
+        raise SceneError(f"scene {path} is {path.stat().st_size / 2 ** 20:.0f} MB, not a Mitsuba XML scene (at "
+                         f"most {MAX_SCENE_BYTES >> 20} MB); pass the scene's XML file")
     return path.resolve()
+
+
+#: the largest scene XML read (scenes are text; the textures they name are separate files)
+MAX_SCENE_BYTES = 16 << 20
 
 
 def missing_scene_files(folder: str | os.PathLike | None = None) -> list[str]:
@@ -116,6 +129,29 @@ def _scene_files(path: Path, params: dict, root_path: Path, depth: int = 0):
                     yield from _scene_files(found, params, root_path, depth + 1)
 
 
+_PART_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+
+
+def check_part_name(kind: str, value: str, scene=None) -> str:
+    """``--bsdf`` / ``--light`` values name a part of the scene folder by its bare name (no path separator, no
+    ``.xml``); anything else is refused, so an option can never make a scene include a file elsewhere.
+
+    Raises:
+        SceneError: naming the value and the parts available.
+    """
+    have = available_bsdfs(scene) if kind == "bsdf" else available_lights(scene)
+    if not _PART_NAME.fullmatch(str(value)) or value not in have:
+        raise SceneError(f"--{kind} {value!r}: not a {('material model' if kind == 'bsdf' else 'light')} name; "
+                         f"choose one of {have} (to use a file of your own, include it in a copy of the scene "
+                         f"and pass --scene)")
+    return value
+
+
+def _inside(p: Path, folders: list[Path]) -> bool:
+    rp = p.resolve()
+    return any(rp == d or d in rp.parents for d in folders)
+
+
 def check_scene(scene=None, params: dict | None = None) -> dict:
     """Check a scene before any long work: the file, its ``$parameters``, its includes and the files they
     name, looked up through :func:`scene_search_path` (as the renderer's Mitsuba file resolver does).
@@ -140,6 +176,7 @@ def check_scene(scene=None, params: dict | None = None) -> dict:
                          f'<default name="..." value="..."/> lines to it or drop the option; {DOCS}')
     merged = {**declared, **params}
     includes, used, missing = [], set(), []
+    shipped = _inside(path, [scenes_dir().resolve()])
     for src, el, raw in _scene_files(path, merged, path):
         if raw is None:  # the file itself: every $name in its attributes
             for e in el.iter():
@@ -153,6 +190,10 @@ def check_scene(scene=None, params: dict | None = None) -> dict:
         if el.tag == "include":
             if found is None:
                 missing.append((src, "include", name))
+            elif shipped and not _inside(found, scene_search_path(path)):
+                raise SceneError(f"scene {src}: include {name!r} resolves to {found}, outside the scene folders "
+                                 f"{[str(d) for d in scene_search_path(path)]}; the shipped scenes include only "
+                                 f"their own parts (pass part names such as --bsdf principled)")
             else:
                 includes.append(found)
         elif found is None and not name.startswith("$") and not os.path.isabs(os.path.expanduser(name)) \
