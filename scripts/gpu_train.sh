@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Time-boxed training continuation on a CUDA machine (or the CPU, for a dry run).
 #
-# Resumes every class from its committed compact state (STATES/CLASS.safetensors, default
-# tilegen_mi/weights/resume; a run folder RUNS/CLASS left by an earlier call is continued instead), trains
-# all classes side by side on the one device for MINUTES minutes, and writes the new compact states (and the
-# their .json sidecars: 8 files for 4 classes) to OUT_DIR, from where they are copied back over the committed ones.
+# Resumes the class now in training (tilegen_mi/weights/resume/plan.json "current"; CLASSES="tile stone"
+# overrides) from its committed compact state (STATES/CLASS.safetensors, default tilegen_mi/weights/resume; a
+# run folder RUNS/CLASS left by an earlier call is continued instead), trains it on the one device for MINUTES
+# minutes, and writes the new compact state (and its .json sidecar) to OUT_DIR, from where it is copied back
+# over the committed one. One class at a time: all compute goes to the class that has not passed its gate.
 # Needs only torch, numpy and safetensors (no Mitsuba, no OpenEXR): training renders its sheets with the
 # built-in torch renderer.
 #
@@ -14,7 +15,9 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 MINUTES="${MINUTES:-8}"
-CLASSES="${CLASSES:-tile leather stone metal}"
+PLAN="$ROOT/tilegen_mi/weights/resume/plan.json"
+CURRENT="$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['current'])" "$PLAN" 2>/dev/null || echo tile)"
+CLASSES="${CLASSES:-$CURRENT}"
 DEVICE="${DEVICE:-cuda}"
 OUT_DIR="${OUT_DIR:-$ROOT/gpu_states}"
 RUNS="${RUNS:-$ROOT/runs/gpu}"

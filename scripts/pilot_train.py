@@ -33,8 +33,10 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {
     "state_cb1024_128": ("state", []),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
-    "cb2048_res64": ("fresh", ["--res", "64", "--channel-base", "2048", "--batch", "16"]),
-    "cb4096_res64": ("fresh", ["--res", "64", "--channel-base", "4096", "--batch", "16"]),
+    # 64² crops of the same feature size in pixels as the 128² capture-scale data (tile: feature scale 3)
+    "cb1024_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "1024", "--batch", "16"]),
+    "cb2048_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "2048", "--batch", "16"]),
+    "cb4096_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "4096", "--batch", "16"]),
     "cb1024_res128_b16_r32": ("fresh", ["--res", "128", "--channel-base", "1024", "--batch", "16",
                                          "--r1-every", "32"]),
 }
@@ -187,7 +189,10 @@ def main(argv=None) -> int:
         (out / "pilot.json").write_text(json.dumps({"class": args.cls, "precision": args.precision,
                                                      "threads": args.threads, "budget_cpu_minutes": args.budget,
                                                      "curves": curves}, indent=1))
-        plot(curves, out / "pilot.png", args.cls)
+        try:
+            plot(curves, out / "pilot.png", args.cls)
+        except ImportError:  # matplotlib is optional: the curves are in pilot.json
+            print("pilot: matplotlib not installed; no pilot.png (the curves are in pilot.json)", file=sys.stderr)
     if args.json:
         print(json.dumps(curves, indent=1))
     return 0

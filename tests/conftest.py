@@ -131,3 +131,17 @@ def photos_dir():
 @pytest.fixture
 def rng():
     return torch.Generator().manual_seed(0)
+
+
+@pytest.fixture(scope="session")
+def tiny_stone_generator(tmp_path_factory):
+    """A tiny unconditional stone generator file (32 px; a capture with it takes about a second on a CPU)."""
+    from tilegen_mi.nets import GeneratorConfig, TileGenerator, save_generator
+
+    torch.manual_seed(0)
+    cfg = GeneratorConfig(res=32, start_res=8, enc_bottom=4, z_dim=16, w_dim=16, map_layers=2, channel_base=256,
+                          channel_max=16, spatial_latent=4, conditional=False, out_channels=5,
+                          material_class="stone", height_scale=0.6)
+    path = tmp_path_factory.mktemp("tiny_generator") / "stone_tiny.safetensors"
+    save_generator(path, TileGenerator(cfg).eval(), {"kimg": 0})
+    return path

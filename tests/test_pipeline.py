@@ -10,20 +10,17 @@ import torch
 
 from tilegen_mi.cli import main
 from tilegen_mi.maps import save_image
-from tilegen_mi.nets import GeneratorConfig, TileGenerator, save_generator
 
 SIZE = 32
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory):
+def files(tmp_path_factory, tiny_stone_generator):
     """Two photos, a tiny stone generator file, a material folder."""
+    import shutil
+
     d = tmp_path_factory.mktemp("pipe")
-    torch.manual_seed(0)
-    cfg = GeneratorConfig(res=32, start_res=8, enc_bottom=4, z_dim=16, w_dim=16, map_layers=2, channel_base=256,
-                          channel_max=16, spatial_latent=4, conditional=False, out_channels=5,
-                          material_class="stone", height_scale=0.6)
-    save_generator(d / "stone_tiny.safetensors", TileGenerator(cfg).eval(), {"kimg": 0})
+    shutil.copy(tiny_stone_generator, d / "stone_tiny.safetensors")
     g = torch.Generator().manual_seed(1)
     for k in range(2):
         save_image(d / f"{k}.png", (0.4 + 0.2 * torch.rand(1, 3, SIZE, SIZE, generator=g)).clamp(0, 1))
@@ -128,6 +125,7 @@ def test_a_folder_named_like_a_class_is_never_the_model(files, tmp_path, monkeyp
 
 COMMANDS = {
     "capture": lambda f, o: _capture_args(f, o),
+    "batch": lambda f, o: ["batch", str(f), "--class", "stone", "--out", str(o)],
     "demo": lambda f, o: ["demo", "--steps", "1", "--size", "32", "--renderer", "builtin", "--out", str(o)],
     "generate": lambda f, o: ["generate", str(f / "stone_tiny.safetensors"), "--seeds", "0", "--no-tiled",
                               "--out", str(o)],

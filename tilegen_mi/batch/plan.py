@@ -290,12 +290,16 @@ def _sha(path) -> Optional[str]:
 
 
 def input_digests(item: BatchItem) -> dict:
-    """sha256 of every input file of ``item`` (every file of a capture folder; None for a missing file)."""
-    photos = {}
+    """sha256 of every input file of ``item`` (every file of a capture folder; None for a missing file), by
+    file name (a collection that moved keeps its fingerprints)."""
+    photos = []
     for ph in item.photos:
         p = Path(ph)
-        files = sorted(f for f in p.rglob("*") if f.is_file() and not f.name.startswith(".")) if p.is_dir() else [p]
-        photos.update({str(f): _sha(f) for f in files})
+        if p.is_dir():
+            files = sorted(f for f in p.rglob("*") if f.is_file() and not f.name.startswith("."))
+            photos += [[f.relative_to(p.parent).as_posix(), _sha(f)] for f in files]
+        else:
+            photos.append([p.name, _sha(p)])
     return {"photos": photos, "pattern": _sha(item.pattern) if item.pattern else None,
             "scenes": [_sha(s) for s in item.scenes], "params": _sha(item.params) if item.params else None}
 

@@ -46,10 +46,21 @@ def _stop(signum, frame):
     raise SystemExit(128 + signum)
 
 
+def _end_with_parent() -> None:
+    """Linux: SIGTERM this process when the driver dies (a driver killed outright leaves no worker behind)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def worker_main(conn, threads: int) -> None:
     """The loop of a worker process: ``("run", task)`` -> ``("result", result)`` until ``("stop",)``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _stop)
+    _end_with_parent()
     from .worker import limit_threads
 
     limit_threads(threads, environ_only=True)  # before torch is imported

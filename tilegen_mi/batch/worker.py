@@ -1,7 +1,7 @@
 """One capture of a batch, in a worker (a local process or a Ray actor): :class:`Worker`.
 
 A worker keeps every generator it loaded (``load_model`` once per generator file and class) and hands it to
-the capture pipeline as an already-loaded generator; its torch and Dr.Jit threads are set once. A capture
+the capture pipeline as an already-loaded generator; its torch threads are set once (:func:`limit_threads`). A capture
 that fails on its input is recorded with the error's one line; the worker goes on with the next one.
 
 A task is a plain dict (it crosses process and node boundaries): ``name``, ``class``, ``photos``,
@@ -22,24 +22,16 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
 def limit_threads(threads: int, environ_only: bool = False) -> None:
-    """Use ``threads`` CPU threads in this process: OpenMP/BLAS (environment, before torch is imported),
-    torch, and Dr.Jit once Mitsuba is set up."""
+    """Use ``threads`` CPU threads in this process for OpenMP/BLAS (environment, before torch is imported) and
+    torch. Dr.Jit keeps its own pool: with ``drjit.set_thread_count(1)`` Mitsuba 3.9.1 deadlocks loading a
+    scene with EXR textures (the parser's task waits for OpenEXR's, queued behind it in the one thread)."""
     for var in _THREAD_VARS:
         os.environ[var] = str(threads)
     if environ_only:
         return
     import torch
 
-    from ..system.backend import on_variant_set
-
     torch.set_num_threads(threads)
-
-    def drjit_threads(mi):
-        import drjit
-
-        drjit.set_thread_count(threads)
-
-    on_variant_set(drjit_threads)
 
 
 def _leakage(res, size: int):
