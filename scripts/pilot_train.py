@@ -139,7 +139,9 @@ def pilot_config(name: str, args, out: Path) -> list[dict]:
     return curve
 
 
-def plot(curves: dict, path: Path, cls: str) -> None:
+def plot(curves: dict, path: Path, cls: str, refs: dict | None = None, labels: dict | None = None) -> None:
+    """KID against training CPU-hours per configuration; ``refs`` ``{label: {key: value}}`` draws reference
+    lines (e.g. the shipped model), ``labels`` renames configurations in the legend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -150,7 +152,11 @@ def plot(curves: dict, path: Path, cls: str) -> None:
         for name, pts in curves.items():
             pts = [p for p in pts if p.get(key) is not None]
             if pts:
-                ax.plot([p["cpu_hours"] for p in pts], [p[key] for p in pts], "o-", label=name)
+                ax.plot([p["cpu_hours"] for p in pts], [p[key] for p in pts], "o-",
+                        label=(labels or {}).get(name, name))
+        for j, (label, vals) in enumerate((refs or {}).items()):
+            if vals.get(key) is not None:
+                ax.axhline(vals[key], color=f"C{6 + j}", ls=":", label=label)
         floors = [p.get(key + "_floor") for pts in curves.values() for p in pts if p.get(key + "_floor") is not None]
         if floors:
             ax.axhline(sum(floors) / len(floors), color="grey", ls="--", label="procedural floor")
