@@ -79,6 +79,8 @@ def build_inputs(a: Path) -> Path:
     (a / "folder.png").mkdir()
     write_exr(a / "nan.exr", {"R": np.full((8, 8), np.nan, np.float32), "G": np.zeros((8, 8), np.float32),
                               "B": np.zeros((8, 8), np.float32)})
+    for name, value in (("black", 0.0), ("negative", -1.0)):
+        write_exr(a / f"{name}.exr", {c: np.full((8, 8), value, np.float32) for c in "RGB"})
     yy, xx = np.mgrid[0:256, 0:256]
     bricks = ((yy % 32 > 3) & (xx % 32 > 3)).astype(np.float32)
     save_image(a / "bricks.png", bricks[..., None])
@@ -424,6 +426,12 @@ CASES += [
       setup=lambda t: _latent(t, light_scale="abc")),
     C("edit-latent-height-scale-negative", ["edit", "{T}/cap", "--no-tiled", "--out", "{T}/e"], ("height_scale",),
       setup=lambda t: _latent(t, height_scale=-50.0)),
+    C("edit-size-huge", ["edit", "{T}/cap", "--size", "131072", "--no-tiled", "--out", "{T}/e"], ("--size", "GiB"),
+      setup=lambda t: _latent(t)),
+    C("capture-photo-exr-black", ["capture", "{A}/black.exr", "--class", "stone", "--out", "{T}/o"],
+      ("black.exr", "no light")),
+    C("capture-photo-exr-negative", ["capture", "{A}/negative.exr", "--class", "stone", "--out", "{T}/o"],
+      ("negative.exr", "no light")),
     C("edit-latent-class-edited", ["edit", "{T}/cap", "--no-tiled", "--out", "{T}/e"], ("metal", "stone"),
       setup=lambda t: _latent(t, **{"class": "metal"})),
 ]
@@ -713,3 +721,18 @@ def test_decompression_bomb_is_refused_within_normal_memory(tmp_path):
     peak_bomb = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak_bomb <= 2 * peak_normal, (peak_bomb, peak_normal)
+
+
+def test_scaled_exr_photo_is_normalised_with_a_notice(tmp_path):
+    """A linear EXR scaled by 1e30 (or 1e-30) is accepted, normalised to a peak of 1, with a notice."""
+    from tilegen_mi.maps import load_photo
+    from tilegen_mi.maps.exr import write_exr
+
+    ramp = np.linspace(0.01, 1.0, 64, dtype=np.float32)[None].repeat(64, 0)
+    write_exr(tmp_path / "a.exr", {c: ramp for c in "RGB"})
+    ref = load_photo(tmp_path / "a.exr")
+    for k in (1e30, 1e-30):
+        write_exr(tmp_path / "s.exr", {c: ramp * np.float32(k) for c in "RGB"})
+        with pytest.warns(UserWarning, match="scaled so the brightest pixel is 1"):
+            img = load_photo(tmp_path / "s.exr")
+        assert torch.allclose(img, ref, atol=1e-5)

@@ -190,6 +190,10 @@ def edit_maps(G, lat: dict, pattern: Optional[torch.Tensor] = None, size: Option
         except ValueError as e:
             raise InputError(f"--size {n}: {e}") from None
         phase = None
+    from .maps.io import check_material_memory
+
+    hw = out_size if isinstance(out_size, tuple) else (out_size, out_size)
+    check_material_memory(hw[0], hw[1], "--size")  # before the synthesis, not an allocation error after it
     g = torch.Generator().manual_seed(int(seed))
     nz = extend_noise(lat["noise"], G.noise_shapes(out_size), noise, g)
     with torch.no_grad():

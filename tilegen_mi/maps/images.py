@@ -212,6 +212,14 @@ def load_photo(path: str | os.PathLike, size=None, crop: str = "center", resampl
     path = Path(path)
     img = load_image(path, "rgb", size=size, crop=crop, resample=resample)
     if is_exr(path):
+        peak = float(img.max())
+        if not peak > 0:
+            raise bad_file(path, f"holds no light (every value <= 0, max {peak:g}): an all-black or all-negative "
+                                 f"EXR", "check the exposure or pass the photo as it was shot")
+        if peak > 1e4 or peak < 1e-4:  # a scaled radiance file: the capture fits a light scale, so normalise
+            warnings.warn(f"{path}: linear values peak at {peak:g}; scaled so the brightest pixel is 1 (the capture "
+                          f"fits the light intensity itself)", stacklevel=2)
+            img = img / peak
         img = tonemap(img)
     return img.clamp(0.0, 1.0)
 

@@ -140,6 +140,27 @@ def _guard_target(out_dir: Path) -> None:
                          f"refusing to replace it. Choose a new or empty folder.")
 
 
+#: bytes per material pixel to hold the maps (float32), derive the normal and ORM maps and encode the PNGs and
+#: the EXR of one material folder (measured peak of save_material, rounded up)
+MATERIAL_BYTES_PER_PIXEL = 160
+
+
+def check_material_memory(height: int, width: int, what: str = "--size", available: int | None = None) -> None:
+    """Refuse a material whose maps and files cannot be held in the memory available, before it is made.
+
+    Raises:
+        InputError: naming ``what``, the estimate and the largest side that fits.
+    """
+    from ..system.memory import available_memory_bytes
+
+    avail = int(available if available is not None else available_memory_bytes())
+    need = int(height) * int(width) * MATERIAL_BYTES_PER_PIXEL
+    if need > avail:
+        fit = int((avail / MATERIAL_BYTES_PER_PIXEL) ** 0.5) // 64 * 64
+        raise InputError(f"{what} {max(height, width)}: a {width}x{height} material needs about {need / 2 ** 30:.1f} "
+                         f"GiB to write, {avail / 2 ** 30:.1f} GiB are available; use {what} {max(fit, 64)} or less")
+
+
 def save_material(material: Material, out_dir: str | os.PathLike, normal_convention: str = "gl",
                   extra_meta: dict | None = None, exr: bool = True) -> Path:
     """Write one material as a folder (see the module docstring for the files), atomically.
