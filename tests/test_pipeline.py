@@ -217,3 +217,52 @@ def test_export_leaves_no_temporary_folder_when_interrupted(with_material, tmp_p
         export.export_material(with_material / "mat", "mitsuba", out)
     assert sorted(p.name for p in out.iterdir()) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["exp"], os.listdir(tmp_path)
+
+
+@pytest.mark.parametrize("command", ["generate", "dataset", "validate", "export"])
+@pytest.mark.parametrize("sig", ["SIGTERM", pytest.param("SIGINT", marks=pytest.mark.slow)])
+def test_a_signal_ends_a_command_with_one_line_and_its_previous_output(with_material, tmp_path, command, sig):
+    """SIGTERM or SIGINT while a command writes: one line, exit 143 / 130, no temporary folder left, and the
+    previous output of the same command intact. The signal is sent once the command is inside its run (after
+    its imports), by a wrapper that starts the command and signals it when its output's temp sibling appears
+    or after a short time."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "o"
+    argv = [a for a in COMMANDS[command](with_material, out)]
+    if command == "generate":
+        argv += ["--size", "256", "--seeds", "0-3"]
+    if command == "dataset":
+        argv[argv.index("--count") + 1] = "1500"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    first = subprocess.run([sys.executable, "-m", "tilegen_mi", *argv], capture_output=True, text=True, env=env,
+                           cwd=tmp_path, timeout=600)
+    assert first.returncode == 0, first.stderr[-500:]
+    before = sorted(str(p.relative_to(out)) for p in out.rglob("*"))
+    p = subprocess.Popen([sys.executable, "-m", "tilegen_mi", *argv], stderr=subprocess.PIPE, text=True, env=env,
+                         cwd=tmp_path)
+    t0 = time.time()
+    while time.time() - t0 < 60 and p.poll() is None:
+        if command != "dataset" and any(e.name.startswith(f".{out.name}.") for e in os.scandir(tmp_path)):
+            break
+        if command == "dataset" and time.time() - t0 > 5:  # past the imports, amid the samples
+            break
+        time.sleep(0.05)
+    if p.poll() is None:
+        p.send_signal(getattr(signal, sig))
+    _, err = p.communicate(timeout=120)
+    if p.returncode == 0:
+        pytest.skip(f"{command} finished before the signal arrived")
+    lines = [ln for ln in err.splitlines() if ln.strip() and "tilegen" in ln and ("interrupted" in ln or
+                                                                                  "terminated" in ln)]
+    assert p.returncode == {"SIGTERM": 143, "SIGINT": 130}[sig], err[-800:]
+    assert "Traceback" not in err and len(lines) == 1, err[-800:]
+    assert not [e.name for e in os.scandir(tmp_path) if e.name.endswith((".tmp", ".old", ".lock"))]
+    after = sorted(str(q.relative_to(out)) for q in out.rglob("*"))
+    if command == "dataset":  # a dataset is a run folder: it keeps what it finished, the old items intact
+        assert set(before) <= set(after)
+    else:
+        assert after == before

@@ -79,15 +79,44 @@ def main(argv=None) -> int:
     from .errors import TilegenError
 
     _one_line_warnings(args.command)
+    previous = _terminate_like_ctrl_c()
     try:
         mod = importlib.import_module(args._module)
         return int(mod.run(args) or 0)
+    except Terminated:
+        print(f"tilegen {args.command}: terminated (SIGTERM); finished outputs are kept, nothing half-written",
+              file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"tilegen {args.command}: interrupted", file=sys.stderr)
         return 130
     except TilegenError as e:
         print(f"tilegen {args.command}: error: {one_line(e)}", file=sys.stderr)
         return int(getattr(e, "exit_code", 2))
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a job scheduler) stops a command the way Ctrl-C does: every ``finally`` runs, so an
+    atomic write in progress removes its temporary folder and the previous output stays."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated
+
+
+def _terminate_like_ctrl_c():
+    """Install the SIGTERM handler (main thread only); returns the previous handler or None."""
+    import signal
+
+    try:
+        return signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread
+        return None
 
 
 def _one_line_warnings(command: str) -> None:

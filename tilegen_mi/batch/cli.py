@@ -18,7 +18,6 @@ import argparse
 import dataclasses
 import os
 import re
-import signal
 import sys
 import uuid
 from pathlib import Path
@@ -180,19 +179,6 @@ def _pool(args, batch: Batch, cores: int):
     return ray_pool
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
-def _sigterm_stops():
-    """SIGTERM (a job scheduler, ``kill``) stops the batch as Ctrl-C does; returns the previous handler (None
-    outside the main thread, where handlers cannot be set)."""
-    try:
-        return signal.signal(signal.SIGTERM, _interrupt)
-    except ValueError:
-        return None
-
-
 def run(args) -> int:
     batch, cores = plan_batch(args)
     c = count(batch.summary)
@@ -200,12 +186,8 @@ def run(args) -> int:
     batch.notice(f"batch: {len(batch.summary['items'])} captures in {batch.folder}: {todo} to run, {c['skipped']} "
                  f"done before (skipped); {'Ray' if args.ray is not None else 'local'} workers, "
                  f"{batch.summary['threads']} thread(s) each, precision {batch.summary['precision']['precision']}")
-    previous = _sigterm_stops()
-    try:
-        summary = run_batch(batch, _pool(args, batch, cores))
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+    # SIGTERM stops the batch as Ctrl-C does (tilegen_mi.cli raises KeyboardInterrupt's Terminated for it)
+    summary = run_batch(batch, _pool(args, batch, cores))
     c = count(summary)
     print(f"batch: {c['done']} captured, {c['skipped']} skipped, {c['failed']} failed in "
           f"{duration(summary.get('elapsed_s', 0))} -> {batch.folder / INDEX_FILE}")
