@@ -346,3 +346,18 @@ def test_snapshot_interval_is_a_quarter_of_a_short_run():
     assert snap_seconds(TrainingOptions(snap_min=5.0, minutes=2.0)) == 30.0
     assert snap_seconds(TrainingOptions(snap_min=5.0, minutes=60.0)) == 300.0
     assert snap_seconds(TrainingOptions(snap_min=5.0)) == 300.0
+
+
+def test_output_folder_through_a_link_writes_where_it_points(tmp_path):
+    """A --out that is a link to a folder is written in place (with a notice); the link stays a link."""
+    from tilegen_mi.output import OutputFolder
+
+    (tmp_path / "real").mkdir()
+    (tmp_path / "real" / "mine.txt").write_text("keep")
+    os.symlink(tmp_path / "real", tmp_path / "link")
+    with pytest.warns(UserWarning, match="is a link"):
+        out = OutputFolder(tmp_path / "link", "export").check()
+    with out.write() as t:
+        (t / "doc.xml").write_text("<x/>")
+    assert os.path.islink(tmp_path / "link")
+    assert sorted(os.listdir(tmp_path / "real")) == ["doc.xml", "mine.txt"]

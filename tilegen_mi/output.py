@@ -186,9 +186,15 @@ class OutputFolder:
         p, what = self.path, self.option
         label = f"{what} {p}"
         if p.is_symlink():
-            raise OutputError(f"{label}: is a link (to {os.path.realpath(p)}); pass the folder itself or choose "
-                              f"another {what}" if p.exists() else
-                              f"{label}: a broken link is in the way; remove it or choose another {what}")
+            if not p.exists():
+                raise OutputError(f"{label}: a broken link is in the way; remove it or choose another {what}")
+            if p.is_dir():  # a link to a folder: write where it points, so the link keeps working
+                import warnings
+
+                real = Path(os.path.realpath(p))
+                warnings.warn(f"{label} is a link; writing into the folder it points to, {real}", stacklevel=2)
+                self.path = p = real
+                label = f"{what} {p}"
         if p.exists() and not p.is_dir():
             raise OutputError(f"{label}: a file is in the way (the output is a folder); remove it or choose "
                               f"another {what}")
