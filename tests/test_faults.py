@@ -361,3 +361,29 @@ def test_output_folder_through_a_link_writes_where_it_points(tmp_path):
         (t / "doc.xml").write_text("<x/>")
     assert os.path.islink(tmp_path / "link")
     assert sorted(os.listdir(tmp_path / "real")) == ["doc.xml", "mine.txt"]
+
+
+def test_exr_write_failure_is_an_output_error(tmp_path, monkeypatch):
+    """OpenEXR reports a full disk as a C++ RuntimeError: it reaches the user as one OutputError line."""
+    import numpy as np
+    import OpenEXR
+
+    from tilegen_mi.errors import OutputError
+    from tilegen_mi.maps.exr import write_exr
+
+    class Full:
+        def __init__(self, *a, **k):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            return False
+
+        def write(self, path):
+            raise RuntimeError("Cannot write image file: No space left on device")
+    monkeypatch.setattr(OpenEXR, "File", Full)
+    with pytest.raises(OutputError, match="No space left on device"):
+        write_exr(tmp_path / "x.exr", {"R": np.zeros((4, 4), np.float32)})
+    assert list(tmp_path.iterdir()) == []

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
+from ..errors import OutputError
 from .files import bad_file, check_file
 
 __all__ = ["EXR_MAGIC", "read_exr", "write_exr", "image_channels", "is_exr"]
@@ -57,8 +58,12 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], header: 
     hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     hdr.update(header or {})
     with atomic_path(path) as tmp:
-        with OpenEXR.File(hdr, chans) as f:
-            f.write(str(tmp))
+        try:
+            with OpenEXR.File(hdr, chans) as f:
+                f.write(str(tmp))
+        except RuntimeError as e:  # OpenEXR reports a full disk or a failed write as a C++ exception
+            raise OutputError(f"{path}: cannot write the EXR ({' '.join(str(e).split())}); free space or choose "
+                              f"another output path") from None
     return path
 
 
