@@ -1,7 +1,9 @@
 """OpenEXR files through the ``OpenEXR`` package: every channel as float32, NaN/Inf refused; atomic writes."""
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +17,26 @@ __all__ = ["EXR_MAGIC", "read_exr", "write_exr", "image_channels", "is_exr"]
 EXR_MAGIC = b"\x76\x2f\x31\x01"
 
 
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Collect what native code writes to file descriptor 2 (the text is in the yielded dict's ``"text"``)."""
+    said: dict = {}
+    try:
+        fd = os.dup(2)
+    except OSError:  # no stderr to redirect
+        yield said
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(fd, 2)
+            os.close(fd)
+            tmp.seek(0)
+            said["text"] = tmp.read().decode(errors="replace")
+
 def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     """All channels of a single-part EXR as separate (H, W) float32 arrays, plus the header.
 
@@ -27,11 +49,13 @@ def read_exr(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     path = Path(path)
     check_file(path)
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
-            header = dict(f.header())
-            chans = {k: np.asarray(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
+        with _quiet_stderr() as said:  # OpenEXR's C++ core prints its own lines for a damaged file
+            with OpenEXR.File(str(path), separate_channels=True) as f:
+                header = dict(f.header())
+                chans = {k: np.asarray(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
     except Exception as e:  # OpenEXR raises RuntimeError for unreadable/truncated files
-        raise bad_file(path, f"cannot read it as OpenEXR ({e})") from None
+        detail = " ".join((str(e) + " " + said.get("text", "")).split())[:300]
+        raise bad_file(path, f"cannot read it as OpenEXR ({detail})") from None
     bad = [k for k, v in chans.items() if not np.isfinite(v).all()]
     if bad:
         n = sum(int((~np.isfinite(chans[k])).sum()) for k in bad)
