@@ -466,6 +466,8 @@ CASES += [
       ("--scene", "/dev/zero")),
     C("capture-spp-huge", ["capture", PH, "--class", "stone", "--spp", "1000000000", "--out", "{T}/o"], ("spp",)),
     C("load_photo-exr-black", needles=("black.exr", "no light"), call=_loader("load_photo", "{A}/black.exr")),
+    C("generate-size-huge", ["generate", "tile", "--seeds", "0", "--size", "131072", "--out", "{T}/g"],
+      ("--size", "GiB")),
     C("edit-latent-class-edited", ["edit", "{T}/cap", "--no-tiled", "--out", "{T}/e"], ("metal", "stone"),
       setup=lambda t: _latent(t, **{"class": "metal"})),
 ]

@@ -128,13 +128,18 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
     from .nets.memory import choose_tile, estimate_synthesis_bytes
     from .nets.tiled import synthesize_tiled
 
+    from .maps.io import check_material_memory
+
     cfg = G.cfg
     for seed in seeds:
         pat = pattern
         if cfg.conditional and pat is None:
             n = round_size(size or cfg.res, cfg.total_stride)
+            check_material_memory(n, n, "--size")  # before the pattern is drawn at that size
             pat = procedural_pattern(procedural_class or cfg.material_class, seed, n)
         out_size = tuple(pat.shape[-2:]) if cfg.conditional else round_size(size or cfg.res, cfg.res)
+        hw = out_size if isinstance(out_size, tuple) else (out_size, out_size)
+        check_material_memory(hw[0], hw[1], "--size")  # the maps must fit even when synthesised in tiles
         g = torch.Generator().manual_seed(int(seed))
         z = torch.randn(1, G.z_dim, generator=g)
         noise = [torch.randn(1, *s, generator=g) for s in G.noise_shapes(out_size)]

@@ -21,6 +21,8 @@ from ..errors import InputError, SceneError
 #: the largest image side and samples per pixel `tilegen render` accepts (Dr.Jit indexes samples in 32 bits)
 MAX_RES = 16384
 MAX_SPP = 65536
+#: bytes per image pixel a Mitsuba render holds (film, wavefront state, the float32 output and its encoding)
+RENDER_BYTES_PER_PIXEL = 96
 
 def add_arguments(p) -> None:
     p.add_argument("material", help="material folder (albedo/height/roughness[/metallic] maps + material.json)")
@@ -70,6 +72,14 @@ def run(args) -> int:
     check_output_file(out, "--out"), check_positive(("--res", args.res), ("--spp", args.spp))
     if args.res is not None and args.res > MAX_RES:
         raise InputError(f"--res {args.res}: at most {MAX_RES} pixels per side; use --res {MAX_RES} or less")
+    if args.res is not None:
+        from ..system.memory import available_memory_bytes
+
+        need, avail = args.res ** 2 * RENDER_BYTES_PER_PIXEL, available_memory_bytes()
+        if need > avail:
+            fit = int((avail / RENDER_BYTES_PER_PIXEL) ** 0.5) // 256 * 256
+            raise InputError(f"--res {args.res}: the image needs about {need / 2 ** 30:.1f} GiB to render, "
+                             f"{avail / 2 ** 30:.1f} GiB are available; use --res {max(fit, 256)} or less")
     if args.spp is not None and args.spp > MAX_SPP:
         raise InputError(f"--spp {args.spp}: at most {MAX_SPP} samples per pixel (noise falls as 1/sqrt(spp)); use "
                          f"--spp 1024 or less")
