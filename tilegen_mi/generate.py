@@ -189,6 +189,10 @@ def run(args) -> int:
     cfg = G.cfg
     cls = cfg.material_class or Path(args.material_class).stem
     seeds = parse_seeds(args.seeds)
+    if args.size:
+        from .maps.io import check_material_memory
+
+        check_material_memory(args.size, args.size, "--size")  # before anything is drawn at that size
     if len(seeds) > MAX_SEEDS:
         raise InputError(f"--seeds {args.seeds}: {len(seeds)} materials, more than {MAX_SEEDS} in one run; split it "
                          f"into several runs (e.g. --seeds 0-{MAX_SEEDS - 1})")
