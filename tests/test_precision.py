@@ -118,3 +118,20 @@ def test_resume_chooses_precision_for_this_machine(tmp_path):
     assert resolve_options(args).precision == "auto"
     args.precision = "bf16"
     assert resolve_options(args).precision == "bf16"
+
+
+def test_resume_does_not_inherit_a_time_box(tmp_path):
+    """A state saved by a time-boxed run (--minutes 4) resumes without that limit unless --minutes is given."""
+    from types import SimpleNamespace
+
+    from tilegen_mi.training.options import COMMAND_LINE, TrainingOptions, resolve_options
+
+    out = tmp_path / "run"
+    out.mkdir()
+    o = TrainingOptions.for_class("stone", procedural=True, minutes=4.0)
+    (out / "options.json").write_text(json.dumps(o.to_json()))
+    args = SimpleNamespace(material_class="stone", out=str(out), resume=True, data=None, procedural=False,
+                           **{k: None for k in COMMAND_LINE})
+    assert resolve_options(args).minutes is None
+    args.minutes = 10.0
+    assert resolve_options(args).minutes == 10.0

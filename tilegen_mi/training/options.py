@@ -158,10 +158,11 @@ OPTION_NAMES = tuple(f.name for f in dataclasses.fields(TrainingOptions) if f.na
 COMMAND_LINE = OPTION_NAMES[:OPTION_NAMES.index("material_class")]
 # options that may be changed when resuming (schedule only; everything else comes from options.json)
 RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "device", "precision")
-#: options that describe the machine rather than the run: a resume that does not give them uses the default
-#: (``precision="auto"`` chooses again for the machine at hand, so a state trained in bf16 on an AMX CPU does
-#: not continue in emulated bf16 on an AVX2 one)
-RESUME_MACHINE = ("precision",)
+#: options that describe the machine or the invocation rather than the run: a resume that does not give them
+#: uses the default (``precision="auto"`` chooses again for the machine at hand, so a state trained in bf16 on
+#: an AMX CPU does not continue in emulated bf16 on an AVX2 one; ``minutes`` limits one invocation, so a
+#: state saved by a time-boxed run does not stop the next one after the same time)
+RESUME_MACHINE = ("precision", "minutes")
 # loss weights may also be changed on resume; the run then follows the new recipe from that iteration on
 # (recorded in options.json under recipe_changes)
 RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight")
