@@ -361,30 +361,42 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
     return result
 
 
-def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: int = 3, scale: int = 2):
-    """docs sample sheet: rows = [pattern,] albedo, height, roughness[, metallic], flash, 2x2 tiled flash."""
+def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: int = 3, scale: int = 2,
+                res: int | None = None, capture_scale: bool = False, with_data: bool = False):
+    """docs sample sheet: rows = [pattern,] albedo, height, roughness[, metallic], flash, 2x2 tiled flash.
+
+    ``res`` / ``capture_scale`` as in :func:`evaluate`; ``with_data`` puts the held-out procedural material of
+    each pattern (the data at the same scale) in the row before that pattern's samples."""
+    from tilegen_mi.classes import get_class
+    from tilegen_mi.maps.material import Material
     from tilegen_mi.sheets import SAMPLE_COLUMNS, flash_display, material_columns
     from tilegen_mi.sheets import write_sheet as write_png_sheet
 
     G, meta = load_generator(model or name)
     cls = G.cfg.material_class or name
-    res = G.cfg.res
-    _, pats = heldout_items(cls, res, n_rows, HELD_OUT + 7)
+    res = int(res or G.cfg.res)
+    fs = get_class(cls).feature_scale_at(res) if capture_scale else 1.0
+    data, pats = heldout_items(cls, res, n_rows, HELD_OUT + 7, fs)
     if pats is None:  # unconditional: as many independent samples as a conditional sheet has rows
         n_rows, n_z = n_rows * n_z, 1
     rows = []
+
+    def row(mat, pat):
+        cols = material_columns(mat, pat, SAMPLE_COLUMNS)
+        cols.append(F.interpolate(flash_display(mat.tile(2)), size=(res, res), mode="area"))
+        rows.append(cols)
     for r in range(n_rows):
+        if with_data:
+            row(Material.from_channels(data[r:r + 1], height_scale=float(G.cfg.height_scale), material_class=cls),
+                None if pats is None else pats[r:r + 1])
         for j in range(n_z):
             if pats is not None:
                 x = gen_maps(G, 300 + 10 * r + j, pats[r:r + 1])[0]
                 pat = pats[r:r + 1]
             else:
-                x = gen_maps(G, 300 + 10 * r + j)[0]
+                x = gen_maps(G, 300 + 10 * r + j, size=res)[0]
                 pat = None
-            mat = G.to_material(x)
-            cols = material_columns(mat, pat, SAMPLE_COLUMNS)
-            cols.append(F.interpolate(flash_display(mat.tile(2)), size=(res, res), mode="area"))
-            rows.append(cols)
+            row(G.to_material(x), pat)
     columns = [torch.cat(col) for col in zip(*rows)]
     return write_png_sheet(path, columns, pad=2, scale=scale, optimize=True)
 
@@ -407,6 +419,8 @@ def main(argv=None) -> int:
     ap.add_argument("--capture-scale", action="store_true",
                     help="held-out data at the class's capture-scale feature size for --res (default scale 1)")
     ap.add_argument("--kid-only", action="store_true", help="only the KID numbers")
+    ap.add_argument("--sheet-with-data", action="store_true",
+                    help="the sheet shows each pattern's held-out procedural material before its samples")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     from tilegen_mi.paths import weights_dir
@@ -431,7 +445,8 @@ def main(argv=None) -> int:
         results[c] = r
         if args.sheet or args.sheets:
             path = Path(args.sheet) if args.sheet else ROOT / "docs" / f"samples_{c}.png"
-            write_sheet(path, c, args.model)
+            write_sheet(path, c, args.model, res=args.res, capture_scale=args.capture_scale,
+                        with_data=args.sheet_with_data)
             r["sheet"] = str(path)
         if not args.json:
             print(json.dumps(r, indent=1))
