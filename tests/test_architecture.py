@@ -16,7 +16,7 @@ LAYERS = {
     "data": 4,
     "export": 5,
     "capture": 6, "training": 6,
-    "generate": 7, "edit": 7, "batch": 7, "demo": 7, "doctor": 7, "cli": 7, "__main__": 7,
+    "generate": 7, "edit": 7, "batch": 7, "rectify": 7, "demo": 7, "doctor": 7, "cli": 7, "__main__": 7,
 }
 
 

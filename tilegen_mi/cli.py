@@ -17,6 +17,7 @@ COMMANDS = {
     "capture": ("tilegen_mi.capture.cli", "capture a tileable material from one flash photo"),
     "batch": ("tilegen_mi.batch.cli", "capture a whole photo collection, resumably, locally or on a Ray cluster"),
     "edit": ("tilegen_mi.edit", "regenerate a capture with a new or larger pattern or size"),
+    "rectify": ("tilegen_mi.rectify.cli", "phone flash photos of the marker sheet -> the multi-photo capture layout"),
     "validate": ("tilegen_mi.capture.validate", "render a capture in a photo's geometry and compare it with the photo"),
     "demo": ("tilegen_mi.demo", "run the main job on embedded defaults"),
     "export": ("tilegen_mi.export.cli", "export a material folder as glTF, MaterialX, USD or a Mitsuba scene"),

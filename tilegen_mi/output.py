@@ -65,6 +65,10 @@ def _generated(name: str) -> bool:
     return name in {"generate.json", "export"} or re.fullmatch(r"[a-z]+_seed\d{4,}", name) is not None
 
 
+def _rectified(name: str) -> bool:
+    return name in {"parameters.json", "rectify.json", "detections.png"} or re.fullmatch(r"\d+\.png", name) is not None
+
+
 #: every output kind of the package (one place for the names each command owns)
 KINDS: dict[str, OutputKind] = {
     "capture": OutputKind("capture output", ("run.json",), frozenset(
@@ -75,6 +79,8 @@ KINDS: dict[str, OutputKind] = {
     "generate": OutputKind("generate output", ("generate.json",), _generated),
     "material": OutputKind("material folder", ("material.json",), MATERIAL_FILES),
     "validation": OutputKind("validation output", ("validate.json",), frozenset({"validate.json", "validate.png"})),
+    # tilegen rectify: the capture layout (00.png, ..., parameters.json) with its record
+    "rectify": OutputKind("rectified photo folder", ("rectify.json",), _rectified),
     "export": OutputKind("export folder"),  # exports into any folder; replaces only the files it writes
     "dataset": OutputKind("dataset", ("manifest.json",), run_folder=True),
     # a batch folder: one capture folder per photo (each written in its own swap), summary.json, index.html
