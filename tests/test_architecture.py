@@ -14,7 +14,7 @@ LAYERS = {
     "render": 2, "nets": 2,
     "features": 3, "sheets": 3,
     "data": 4,
-    "export": 5,
+    "export": 5, "view": 5,
     "capture": 6, "training": 6,
     "generate": 7, "edit": 7, "batch": 7, "rectify": 7, "demo": 7, "doctor": 7, "cli": 7, "__main__": 7,
 }

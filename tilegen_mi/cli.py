@@ -22,6 +22,7 @@ COMMANDS = {
     "demo": ("tilegen_mi.demo", "run the main job on embedded defaults"),
     "export": ("tilegen_mi.export.cli", "export a material folder as glTF, MaterialX, USD or a Mitsuba scene"),
     "mitsuba": ("tilegen_mi.export.mitsuba_cli", "run the standalone Mitsuba renderer with a working LLVM"),
+    "view": ("tilegen_mi.view.cli", "write a relightable, tiled browser preview (viewer.html) of a material or capture"),
 }
 
 

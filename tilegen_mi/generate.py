@@ -62,7 +62,7 @@ PREVIEW_MAX = 2048
 def write_material_folder(mat, folder, pattern=None, tiled: bool = True, tiled_res: int = 512, spp: int = 16,
                           seed: int = 0, extra_meta: dict | None = None, light_scale: float = 1.0) -> str | None:
     """Write a material folder with its previews, as ``tilegen generate`` does for every seed: the maps
-    (:func:`~tilegen_mi.maps.io.save_material`), ``flash.png``, ``pattern.png`` (when given) and
+    (:func:`~tilegen_mi.maps.io.save_material`), ``flash.png``, ``viewer.html``, ``pattern.png`` (when given) and
     ``tiled_2x2.png`` (Mitsuba, or the built-in renderer when Mitsuba cannot run). Returns how the tiled
     preview was made (None without it)."""
     from .maps.color import tonemap
@@ -81,6 +81,7 @@ def write_material_folder(mat, folder, pattern=None, tiled: bool = True, tiled_r
         k = -(-max(mat.albedo.shape[-2:]) // PREVIEW_MAX)
         mat = replace(mat.map_tensors(lambda t: F.avg_pool2d(t, k)), height_scale=mat.height_scale / k)
     save_image(folder / "flash.png", flash_display(mat))
+    _write_viewer(folder)
     if pattern is not None:
         save_image(folder / "pattern.png", pattern[0])
     if not tiled:
@@ -97,6 +98,13 @@ def write_material_folder(mat, folder, pattern=None, tiled: bool = True, tiled_r
         note = f"built-in renderer on 2x2 tiled maps (Mitsuba failed: {e})"
     save_image(folder / "tiled_2x2.png", tonemap(img))
     return note
+
+
+def _write_viewer(folder: Path) -> None:
+    """``viewer.html``, the relightable tiled preview in the browser (:mod:`tilegen_mi.view`)."""
+    from .view import write_viewer
+
+    write_viewer(folder)
 
 
 def round_size(n: int, multiple: int) -> int:

@@ -43,7 +43,7 @@ MATERIAL_FILES = frozenset({"albedo.png", "height.png", "roughness.png", "metall
 #: the editable latent of a GAN capture (and of an edit)
 LATENT_FILES = frozenset({"latent.safetensors", "latent.json"})
 #: the previews written beside a generated or edited material
-PREVIEW_FILES = frozenset({"flash.png", "pattern.png", "tiled_2x2.png"})
+PREVIEW_FILES = frozenset({"flash.png", "pattern.png", "tiled_2x2.png", "viewer.html"})
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,8 @@ def _rectified(name: str) -> bool:
 KINDS: dict[str, OutputKind] = {
     "capture": OutputKind("capture output", ("run.json",), frozenset(
         {"material", "target.png", "pattern.png", "render.png", "tiled_2x2.png", "loss.png", "run.json",
-         "report.html", "views.png", "validation", "export", "ground_truth", "truth_render.png"}) | LATENT_FILES),
+         "report.html", "viewer.html", "views.png", "validation", "export", "ground_truth", "truth_render.png"})
+        | LATENT_FILES),
     "edit": OutputKind("edit output", ("edit.json",),
                        MATERIAL_FILES | PREVIEW_FILES | LATENT_FILES | {"edit.json", "export"}),
     "generate": OutputKind("generate output", ("generate.json",), _generated),

@@ -190,6 +190,15 @@ def _table(rows: Sequence[tuple[str, object]]) -> str:
     return f"<table>{body}</table>"
 
 
+def _viewer(files: dict[str, str]) -> str:
+    if "viewer" not in files:
+        return ""
+    src = html.escape(files["viewer"])
+    return (f'<h2>Interactive view (<a href="{src}">open on its own</a>)</h2>'
+            f'<iframe src="{src}" title="material viewer" style="width:100%;height:940px;border:1px solid #ccc">'
+            f'</iframe>')
+
+
 def report_html(record: dict, files: dict[str, str]) -> str:
     """A one-page HTML report; ``files`` maps roles (target, render, tiled, loss, pattern, albedo, ...)
     to paths relative to the report."""
@@ -227,6 +236,7 @@ def report_html(record: dict, files: dict[str, str]) -> str:
 <p class="muted">Renders are linear radiance shown with clamp + gamma 2.2; the photo is compared as stored.
 The captured maps are in <a href="material/">material/</a>; all numbers are in <a href="run.json">run.json</a>.</p>
 <div class="row big">{''.join(main)}</div>
+{_viewer(files)}
 <h2>Maps</h2>
 <div class="row maps">{''.join(maps)}</div>
 <h2>Loss</h2>
@@ -303,9 +313,13 @@ def write_capture(result, folder: str | os.PathLike, inputs: Optional[dict] = No
         files[f"extra:{name}"] = name
     plot_losses(result.history, tmp / "loss.png")
     files["loss"] = "loss.png"
+    files["viewer"] = "viewer.html"
     record["timings"]["write"] = time.perf_counter() - t0
     record["files"] = files
     finish_capture(tmp, record)
+    from ..view import write_viewer  # the relightable, tiled browser view (reads run.json: the light scale)
+
+    write_viewer(tmp)
     return record
 
 

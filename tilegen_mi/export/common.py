@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -133,10 +132,10 @@ def height_extra(source: Source, tile: int) -> dict:
     }
 
 
-def write_textures(source: Source, folder: Path) -> dict[str, Path]:
-    """Place the PNG maps the documents reference in ``folder``.
+def texture_bytes(source: Source) -> dict[str, bytes]:
+    """The PNG files the documents reference, ``{TEXTURES key: PNG bytes}``.
 
-    ``albedo.png``, ``orm.png`` and ``height.png`` are copied from the material folder; ``normal.png`` too
+    ``albedo.png``, ``orm.png`` and ``height.png`` are the material folder's own files; ``normal.png`` too
     when it is in the OpenGL convention. Missing files (folders written by other tools) and DirectX normal
     maps are encoded from the loaded maps instead.
     """
@@ -162,12 +161,19 @@ def write_textures(source: Source, folder: Path) -> dict[str, Path]:
     out = {}
     for key, name in TEXTURES.items():
         src = source.path / MAP_FILES[{"base_color": "albedo"}.get(key, key)]
-        dst = folder / name
         if src.is_file() and not (name == "normal.png" and conv != "gl"):
-            shutil.copyfile(src, dst)
+            out[key] = src.read_bytes()
         else:
-            dst.write_bytes(encode_png(encoders[name]()))
-        out[key] = dst
+            out[key] = encode_png(encoders[name]())
+    return out
+
+
+def write_textures(source: Source, folder: Path) -> dict[str, Path]:
+    """Place the PNG maps the documents reference (:func:`texture_bytes`) in ``folder``."""
+    out = {}
+    for key, data in texture_bytes(source).items():
+        out[key] = folder / TEXTURES[key]
+        out[key].write_bytes(data)
     return out
 
 
@@ -203,7 +209,7 @@ def require(module: str, package: str):
 
 
 __all__ = ["FORMATS", "TEXTURES", "Source", "open_source", "check_formats", "check_tile", "check_export_formats",
-           "relief_depth", "height_extra", "write_textures", "plane_quad", "require", "safe_name"]
+           "relief_depth", "height_extra", "texture_bytes", "write_textures", "plane_quad", "require", "safe_name"]
 
 
 def check_export_formats(spec) -> list[str]:
