@@ -473,6 +473,30 @@ CASES += [
 ]
 
 
+def _capture_out(t: Path, run_json: str) -> None:
+    """A capture folder (material/ and run.json) whose run.json is ``run_json``."""
+    _material(t / "cap" / "material")
+    (t / "cap" / "run.json").write_text(run_json)
+
+
+CASES += [
+    # tilegen view: the viewer page of a material or capture folder
+    C("view-folder-missing", ["view", "{A}/nosuch_mat", "--out", "{T}/v.html"], ("nosuch_mat", "material folder")),
+    C("view-folder-is-file", ["view", "{A}/a_file.txt", "--out", "{T}/v.html"], ("a_file.txt", "folder")),
+    C("view-not-a-material", ["view", "{A}/foreign", "--out", "{T}/v.html"], ("foreign", "capture folder")),
+    C("view-map-missing", ["view", "{A}/mat_noheight", "--out", "{T}/v.html"], ("height.png",)),
+    C("view-json-invalid", ["view", "{A}/mat_badjson", "--out", "{T}/v.html"], ("material.json", "JSON")),
+    C("view-capture-run-json-invalid", ["view", "{T}/cap", "--out", "{T}/v.html"], ("run.json", "JSON"),
+      setup=lambda t: _capture_out(t, "{ broken")),
+    C("view-tile-0", ["view", "{A}/mat", "--tile", "0", "--out", "{T}/v.html"], ("--tile", "0")),
+    C("view-tile-9", ["view", "{A}/mat", "--tile", "9", "--out", "{T}/v.html"], ("--tile 9", "8")),
+    C("view-tile-text", ["view", "{A}/mat", "--tile", "many", "--out", "{T}/v.html"], ("--tile", "many")),
+    C("view-out-suffix", ["view", "{A}/mat", "--out", "{T}/v.txt"], ("--out", ".html")),
+    C("view-out-is-folder", ["view", "{A}/mat", "--out", "{A}/foreign"], ("--out", "folder")),
+    C("view-out-unwritable", ["view", "{A}/mat", "--out", "/proc/tilegen_view.html"], ("--out", "/proc")),
+]
+
+
 # ------------------------------------------------------------------------------------------------
 # running a case
 # ------------------------------------------------------------------------------------------------

@@ -230,9 +230,9 @@ def write_viewer(path: str | os.PathLike, out: str | os.PathLike | None = None, 
     tile = check_view_tile(tile)
     material_dir, capture_dir = find_folders(path)
     target = Path(out) if out is not None else default_out(path)
+    check_output_file(target)
     if target.suffix.lower() not in (".html", ".htm"):
         raise InputError(f"--out {target}: the viewer is an HTML page; use a file name ending in .html")
-    check_output_file(target)
     page = viewer_html(page_data(material_dir, capture_dir, tile))
     with atomic_path(target) as tmp:
         tmp.write_text(page, encoding="utf-8")
