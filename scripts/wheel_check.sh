@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Build the wheel, install it (not editable) into a fresh virtual environment and use it from a folder
 # outside the checkout: `tilegen doctor`, `tilegen generate` + `tilegen render` of the generated material,
-# a short `tilegen capture` (Mitsuba in the loop) and `tilegen edit` of it. Exits non-zero with a
-# "[wheel] FAILED: ..." line when any step fails. Called by .ci/run after the tests.
+# a short `tilegen capture` (Mitsuba in the loop), `tilegen edit` of it and `tilegen view` of the capture (a page
+# that loads offline, in headless chromium when there is one). Exits non-zero with a "[wheel] FAILED: ..." line
+# when any step fails. Called by .ci/run after the tests.
 #
 #   bash scripts/wheel_check.sh            # uses python3 (or $PYTHON) for the fresh environment
 #   KEEP=1 bash scripts/wheel_check.sh     # keep the temporary folder for inspection
@@ -40,7 +41,8 @@ import sys, zipfile
 names = set(zipfile.ZipFile(sys.argv[1]).namelist())
 need = ["tilegen_mi/scenes/flash.xml", "tilegen_mi/scenes/preview.xml", "tilegen_mi/scenes/bsdfs/lambert_ggx.xml",
         "tilegen_mi/scenes/lights/point.xml", "tilegen_mi/scenes/textures/albedo.exr",
-        "tilegen_mi/weights/tile.safetensors", "tilegen_mi/weights/stone.safetensors"]
+        "tilegen_mi/weights/tile.safetensors", "tilegen_mi/weights/stone.safetensors",
+        "tilegen_mi/view/assets/viewer.js", "tilegen_mi/view/assets/three.LICENSE"]
 missing = [n for n in need if n not in names]
 if missing:
     sys.exit(f"the wheel lacks {missing}")
@@ -73,4 +75,22 @@ for f in cap/material/material.json cap/latent.safetensors cap/tiled_2x2.png cap
   [ -f "$f" ] || { STEP="capture output $f"; false; }
 done
 step "tilegen edit (2x size)" "$TILEGEN" edit cap --size 128 --no-tiled --out edit2x
+# the viewer page: written by generate and by `tilegen view`, self-contained (no network at run time)
+[ -s gen/stone_seed0000/viewer.html ] || { STEP="generate writes viewer.html"; false; }
+step "tilegen view" "$TILEGEN" view cap --tile 3 --out view.html
+STEP="viewer page is self-contained"
+"$VPY" - view.html <<'EOF2'
+import re, sys
+text = open(sys.argv[1], encoding="utf-8").read()
+bad = re.findall(r'<(?:script|link|img|iframe)[^>]*\s(?:src|href)="(?!data:)[^"]*"', text)
+if bad or 'id="tilegen-data"' not in text or "three.js 0.187.0" not in text or 'id="tg-rerender"' not in text:
+    sys.exit(f"viewer.html is not self-contained or lacks the bundle/capture view: {bad[:3]}")
+EOF2
+CHROMIUM="$(command -v chromium || command -v chromium-browser || true)"
+if [ -n "$CHROMIUM" ]; then  # the page loads in a headless browser from file:// (WebGL through SwiftShader)
+  STEP="viewer.html in headless chromium"
+  timeout 120 "$CHROMIUM" --headless --no-sandbox --use-angle=swiftshader --enable-unsafe-swiftshader \
+    --virtual-time-budget=30000 --dump-dom "file://$RUN/view.html" 2>/dev/null | grep -q '<body data-ready="1">'
+  echo "[wheel] ok: viewer.html loads in $(basename "$CHROMIUM")" >&2
+fi
 echo "[wheel] all steps passed in $(( $(date +%s) - T0 )) s" >&2
