@@ -42,7 +42,8 @@ names = set(zipfile.ZipFile(sys.argv[1]).namelist())
 need = ["tilegen_mi/scenes/flash.xml", "tilegen_mi/scenes/preview.xml", "tilegen_mi/scenes/bsdfs/lambert_ggx.xml",
         "tilegen_mi/scenes/lights/point.xml", "tilegen_mi/scenes/textures/albedo.exr",
         "tilegen_mi/weights/tile.safetensors", "tilegen_mi/weights/stone.safetensors",
-        "tilegen_mi/view/assets/viewer.js", "tilegen_mi/view/assets/three.LICENSE"]
+        "tilegen_mi/view/assets/viewer.js", "tilegen_mi/view/assets/three.LICENSE",
+        "tilegen_mi/rectify/marker_sheet.pdf", "tilegen_mi/rectify/marker_sheet.png"]
 missing = [n for n in need if n not in names]
 if missing:
     sys.exit(f"the wheel lacks {missing}")
@@ -93,4 +94,7 @@ if [ -n "$CHROMIUM" ]; then  # the page loads in a headless browser from file://
     --virtual-time-budget=30000 --dump-dom "file://$RUN/view.html" 2>/dev/null | grep -q '<body data-ready="1">'
   echo "[wheel] ok: viewer.html loads in $(basename "$CHROMIUM")" >&2
 fi
+# the marker sheet is copied from the wheel: no OpenCV (the rectify extra) needed for it
+step "tilegen rectify --sheet" "$TILEGEN" rectify --sheet sheet.pdf
+[ -s sheet.pdf ] || { STEP="rectify --sheet output"; false; }
 echo "[wheel] all steps passed in $(( $(date +%s) - T0 )) s" >&2

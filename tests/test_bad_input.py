@@ -123,7 +123,22 @@ def build_inputs(a: Path) -> Path:
     (a / "foreign").mkdir()
     (a / "foreign" / "thesis.tex").write_text("unrelated\n")
     (a / "scene_bad.xml").write_text("<scene version='3.0.0'><shape type='nosuchshape'/></scene>")
+    _marker_crops(a)
     return a
+
+
+def _marker_crops(a: Path) -> None:
+    """Scans of parts of the shipped marker sheet: two markers only, and the left half (the sample square cut)."""
+    from PIL import Image
+
+    from tilegen_mi.rectify.sheet import shipped_sheet
+
+    page = Image.open(shipped_sheet(".png")).convert("L")
+    mm = page.width / 210.0
+    for name, (x0, y0, x1, y1), scale in (("two_markers.png", (28, 62, 72, 84), 2), ("half_sheet.png",
+                                                                                   (0, 55, 100, 225), 3)):
+        crop = page.crop(tuple(int(round(v * mm)) for v in (x0, y0, x1, y1)))
+        crop.resize((crop.width // scale, crop.height // scale), Image.LANCZOS).convert("RGB").save(a / name)
 
 
 def _dataset_out(t: Path, manifest) -> None:
@@ -494,6 +509,33 @@ CASES += [
     C("view-out-suffix", ["view", "{A}/mat", "--out", "{T}/v.txt"], ("--out", ".html")),
     C("view-out-is-folder", ["view", "{A}/mat", "--out", "{A}/foreign"], ("--out", "folder")),
     C("view-out-unwritable", ["view", "{A}/mat", "--out", "/proc/tilegen_view.html"], ("--out", "/proc")),
+]
+
+MS = ["--marker-size", "1.6"]
+CASES += [
+    # tilegen rectify: phone photos of the marker sheet
+    C("rectify-no-markers", ["rectify", PH, *MS, "--out", "{T}/o"], ("photo.png", "no markers")),
+    C("rectify-too-few-markers", ["rectify", "{A}/two_markers.png", *MS, "--out", "{T}/o"],
+      ("two_markers.png", "only 2", "at least 4")),
+    C("rectify-sample-out-of-frame", ["rectify", "{A}/half_sheet.png", *MS, "--out", "{T}/o"],
+      ("half_sheet.png", "out of the frame")),
+    C("rectify-photo-unreadable", ["rectify", "{A}/text.png", *MS, "--out", "{T}/o"], ("text.png",)),
+    C("rectify-photo-truncated", ["rectify", "{A}/cut.png", *MS, "--out", "{T}/o"], ("cut.png", "truncated")),
+    C("rectify-photo-missing", ["rectify", "{A}/nosuch.jpg", *MS, "--out", "{T}/o"], ("nosuch.jpg",)),
+    C("rectify-marker-size-zero", ["rectify", PH, "--marker-size", "0", "--out", "{T}/o"], ("--marker-size 0",)),
+    C("rectify-marker-size-negative", ["rectify", PH, "--marker-size", "-1.6", "--out", "{T}/o"],
+      ("--marker-size -1.6",)),
+    C("rectify-marker-size-nan", ["rectify", PH, "--marker-size", "nan", "--out", "{T}/o"], ("--marker-size nan",)),
+    C("rectify-marker-size-missing", ["rectify", PH, "--out", "{T}/o"], ("--marker-size",)),
+    C("rectify-out-foreign", ["rectify", PH, *MS, "--out", "{A}/foreign"], ("--out", "rectified photo folder")),
+    C("rectify-out-is-file", ["rectify", PH, *MS, "--out", "{A}/a_file.txt"], ("--out", "a file")),
+    C("rectify-out-missing", ["rectify", PH, *MS], ("--out",)),
+    C("rectify-no-photos", ["rectify", "--out", "{T}/o"], ("photos", "--sheet")),
+    C("rectify-sheet-suffix", ["rectify", "--sheet", "{T}/sheet.txt"], ("--sheet", ".pdf")),
+    C("rectify-fov-huge", ["rectify", PH, *MS, "--fov", "300", "--out", "{T}/o"], ("--fov 300",)),
+    C("rectify-size-huge", ["rectify", PH, *MS, "--size", "100000", "--out", "{T}/o"], ("--size 100000",)),
+    C("rectify-light-power-negative", ["rectify", PH, *MS, "--light-power", "-5", "--out", "{T}/o"],
+      ("--light-power -5",)),
 ]
 
 

@@ -116,10 +116,12 @@ def test_shipped_sheet_is_the_layout(tmp_path):
     assert sorted(det.ids.tolist()) == list(range(40))
 
 
-def test_sheet_command_writes_pdf_and_png(tmp_path, capsys):
-    assert main(["rectify", "--sheet", str(tmp_path / "m.pdf")]) == 0
-    assert (tmp_path / "m.pdf").read_bytes()[:5] == b"%PDF-"
-    assert main(["rectify", "--sheet", str(tmp_path / "m.png")]) == 0
+def test_sheet_command_copies_the_shipped_pdf_and_png(tmp_path, capsys):
+    from tilegen_mi.rectify.sheet import shipped_sheet
+
+    for suffix in (".pdf", ".png"):
+        assert main(["rectify", "--sheet", str(tmp_path / f"m{suffix}")]) == 0
+        assert (tmp_path / f"m{suffix}").read_bytes() == shipped_sheet(suffix).read_bytes()
     assert "print at 100 %" in capsys.readouterr().out
 
 
@@ -256,3 +258,5 @@ def test_without_opencv_the_command_names_the_pip_command(rendered, tmp_path, mo
     assert code == 2 and len(err) == 1
     assert "pip install" in err[0] and "opencv-python-headless" in err[0]
     assert not (tmp_path / "o").exists()
+    # the sheet needs no OpenCV: it is copied from the package
+    assert main(["rectify", "--sheet", str(tmp_path / "sheet.pdf")]) == 0

@@ -118,7 +118,7 @@ def estimate_pose(det: Detection, cam: Intrinsics, name: str = "photo") -> Pose:
     k = cam.matrix
     ok, rvec, tvec = cv2.solvePnP(obj, img, k, None, flags=cv2.SOLVEPNP_IPPE)
     if not ok:
-        raise InputError(f"{name}: no camera pose fits the {len(det.ids)} markers found; retake the photo with the "
+        raise InputError(f"{name}: no camera pose fits the {len(det.ids)} markers found; use a photo with the "
                          f"sheet flat")
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, k, None, rvec, tvec)
     r, _ = cv2.Rodrigues(rvec)

@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"{DEFAULT_POWER:g}; the capture fits the overall level)")
     p.add_argument("--sheet", default=None, metavar="FILE",
                    help="write the printable marker sheet (A4, .pdf or .png at 300 dpi) to FILE")
-    p.add_argument("--json", action="store_true", help="print rectify.json's record of every photo as JSON")
+    p.add_argument("--json", action="store_true", help="print the record of every photo (as in rectify.json) as JSON")
 
 
 def check_arguments(args) -> None:
@@ -55,8 +55,8 @@ def check_arguments(args) -> None:
 
     m = args.marker_size
     if m is None:
-        raise InputError("--marker-size CM is needed: measure one printed marker's black square (1.6 cm when the "
-                         "sheet is printed at 100 %)")
+        raise InputError("--marker-size CM is missing: pass the measured side of one printed marker's black square "
+                         "in cm (1.6 when the sheet is printed at 100 %)")
     if not (math.isfinite(m) and 0 < m <= MAX_MARKER_CM):
         raise InputError(f"--marker-size {m:g}: must be the printed marker side in cm, a number in (0, "
                          f"{MAX_MARKER_CM:g}] (1.6 when the sheet is printed at 100 %)")
@@ -70,17 +70,16 @@ def check_arguments(args) -> None:
         raise InputError(f"--light-power {p:g}: must be positive and at most {MAX_POWER:g} (a phone flash: "
                          f"{1500:g} W/sr in cm units)")
     if args.out is None:
-        raise InputError("--out FOLDER is needed: where the rectified photos and parameters.json go")
+        raise InputError("--out FOLDER is missing: give the folder for the rectified photos and parameters.json")
 
 
 def run(args) -> int:
     from ..output import OutputFolder, check_output_file
     from .photos import rectify_photos, write_layout
-    from .sheet import cv2_module, write_sheet
+    from .sheet import copy_sheet, cv2_module
 
     if args.sheet is not None:
-        cv2_module()
-        path = write_sheet(check_output_file(args.sheet, "--sheet"))
+        path = copy_sheet(check_output_file(args.sheet, "--sheet"))
         print(f"marker sheet -> {path} (print at 100 %, then measure a marker for --marker-size)")
         if not args.photos:
             return 0
@@ -96,11 +95,11 @@ def run(args) -> int:
         import json
 
         print(json.dumps([r.summary() for r in photos], indent=1))
-    else:
-        for k, r in enumerate(photos):
-            c = r.pose.camera_cm
-            print(f"{k:02d}.png <- {r.source}: {len(r.detection.ids)} markers, camera at ({c[0]:.2f}, {c[1]:.2f}, "
-                  f"{c[2]:.2f}) cm, reprojection {r.pose.rms_px:.2f} px, focal {r.camera.focal_px:.0f} px "
-                  f"({r.camera.source})")
+        return 0
+    for k, r in enumerate(photos):
+        c = r.pose.camera_cm
+        print(f"{k:02d}.png <- {r.source}: {len(r.detection.ids)} markers, camera at ({c[0]:.2f}, {c[1]:.2f}, "
+              f"{c[2]:.2f}) cm, reprojection {r.pose.rms_px:.2f} px, focal {r.camera.focal_px:.0f} px "
+              f"({r.camera.source})")
     print(f"rectified {len(photos)} photo(s) -> {path}; next: tilegen capture {path} --class CLASS --out CAPTURE")
     return 0

@@ -26,7 +26,7 @@ from ..maps.exr import is_exr
 from ..output import OutputFolder
 from ..render.builtin import PLANE_SIZE
 from .camera import Intrinsics, Pose, estimate_pose, intrinsics
-from .detect import Detection, detect_sheet, to_grey8
+from .detect import DETECT_SIDE, Detection, detect_sheet, to_grey8
 from .sheet import DEFAULT_LAYOUT, DICTIONARY, SheetLayout, cv2_module
 from .warp import photo_pixels_per_output_pixel, rectify_linear, sample_corners
 
@@ -35,6 +35,8 @@ __all__ = ["RectifiedPhoto", "rectify_photo", "rectify_photos", "write_layout", 
 RECORD_FILE = "rectify.json"
 #: the flash's radiant intensity written as ``light_pow`` (W/sr with lengths in cm: a phone flash)
 DEFAULT_POWER = 1500.0
+#: a reprojection error (rms, pixels at the detection size) above which the photo gets a notice
+MAX_RMS_PX = 3.0
 #: the height of the photos in ``detections.png``
 PREVIEW_HEIGHT = 320
 
@@ -95,6 +97,9 @@ def rectify_photo(path, marker_cm: float, size: int, fov: Optional[float] = None
     if density < 1:
         notes.append(f"{name}: the sample square spans only {density * size:.0f} photo pixels, upscaled to {size}; "
                      f"take the photo closer or at a higher resolution, or use a smaller --size")
+    if pose.rms_px > MAX_RMS_PX * max(1.0, max(w, h) / DETECT_SIDE):
+        notes.append(f"{name}: the markers fit the flat sheet only to {pose.rms_px:.1f} px (rms); check that the "
+                     f"sheet lies flat and that the marker sizes are even (printed at one scale)")
     if det.dropped:
         notes.append(f"{name}: markers {det.dropped} not used (outliers, repeated or not on this sheet)")
     cv2 = cv2_module()

@@ -31,7 +31,7 @@ from ..atomic import atomic_path
 from ..errors import InputError
 
 __all__ = ["SheetLayout", "DEFAULT_LAYOUT", "DICTIONARY", "marker_bits", "rasterise", "page_image", "write_sheet",
-           "shipped_sheet", "PAGE_MM", "DPI"]
+           "shipped_sheet", "copy_sheet", "PAGE_MM", "DPI"]
 
 #: the OpenCV dictionary of the sheet's markers
 DICTIONARY = "DICT_APRILTAG_36h11"
@@ -189,14 +189,19 @@ def page_image(layout: SheetLayout = DEFAULT_LAYOUT, dpi: int = DPI) -> np.ndarr
     return img
 
 
-def write_sheet(path: str | os.PathLike, layout: SheetLayout = DEFAULT_LAYOUT, dpi: int = DPI) -> Path:
-    """Write the printable page as PDF or PNG (by suffix; the page size is stored: A4 at ``dpi``)."""
-    from PIL import Image
-
-    p = Path(path)
+def _sheet_format(p: Path) -> str:
     fmt = {".pdf": "PDF", ".png": "PNG"}.get(p.suffix.lower())
     if fmt is None:
         raise InputError(f"--sheet {p}: the sheet is written as .pdf or .png; give a file name ending in one of those")
+    return fmt
+
+
+def write_sheet(path: str | os.PathLike, layout: SheetLayout = DEFAULT_LAYOUT, dpi: int = DPI) -> Path:
+    """Draw the printable page and write it as PDF or PNG (by suffix; the page size is stored: A4 at ``dpi``)."""
+    from PIL import Image
+
+    p = Path(path)
+    fmt = _sheet_format(p)
     img = Image.fromarray(page_image(layout, dpi)).convert("1", dither=Image.Dither.NONE)
     with atomic_path(p) as tmp:
         img.save(tmp, format=fmt, dpi=(dpi, dpi), resolution=float(dpi))
@@ -206,3 +211,15 @@ def write_sheet(path: str | os.PathLike, layout: SheetLayout = DEFAULT_LAYOUT, d
 def shipped_sheet(suffix: str = ".pdf") -> Path:
     """The marker sheet shipped with the package (``.pdf`` or ``.png``)."""
     return Path(__file__).resolve().parent / f"marker_sheet{suffix}"
+
+
+def copy_sheet(path: str | os.PathLike) -> Path:
+    """Copy the shipped sheet (the PDF or the PNG, by the suffix of ``path``) to ``path``, atomically; needs no
+    OpenCV (``tests/test_rectify.py`` checks that the shipped files are what :func:`write_sheet` draws)."""
+    import shutil
+
+    p = Path(path)
+    src = shipped_sheet("." + _sheet_format(p).lower())
+    with atomic_path(p) as tmp:
+        shutil.copyfile(src, tmp)
+    return p

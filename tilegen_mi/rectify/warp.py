@@ -48,7 +48,7 @@ def rectify_linear(linear: np.ndarray, det: Detection, side_cm: float, size: int
     corners = det.project(sample_corners(side_cm))
     if not ((corners >= -0.5).all() and (corners[:, 0] <= w - 0.5).all() and (corners[:, 1] <= h - 0.5).all()):
         raise InputError(f"{name}: the sample square runs out of the frame (corners at "
-                         f"{np.round(corners).astype(int).tolist()} in a {w}x{h} photo); retake it with the whole "
+                         f"{np.round(corners).astype(int).tolist()} in a {w}x{h} photo); use a photo with the whole "
                          f"square and a margin of sheet around it in the frame")
     k = int(min(MAX_SUPERSAMPLE, max(1, math.ceil(photo_pixels_per_output_pixel(det, side_cm, size)))))
     m = size * k
