@@ -174,6 +174,26 @@ def test_exif_focal_length_is_used(rendered, tmp_path):
     assert intrinsics(rendered["paths"][0], *SIZE).focal_px == pytest.approx(fov_to_focal(*SIZE, DEFAULT_FOV))
 
 
+def test_exif_focal_length_from_the_sensor_resolution(tmp_path):
+    """Without the 35 mm equivalent: FocalLength x FocalPlaneXResolution, scaled to a resized photo."""
+    from PIL import ExifTags, Image
+
+    from tilegen_mi.rectify.camera import exif_focal_px
+
+    exif = Image.Exif()
+    ifd = exif.get_ifd(ExifTags.IFD.Exif)
+    ifd[ExifTags.Base.FocalLength] = 4.2                  # mm
+    ifd[ExifTags.Base.FocalPlaneXResolution] = 4032 / 0.5644  # pixels per cm: a 5.644 mm wide sensor
+    ifd[ExifTags.Base.FocalPlaneResolutionUnit] = 3          # cm
+    ifd[ExifTags.Base.ExifImageWidth] = 4032
+    p = tmp_path / "resized.jpg"
+    Image.new("RGB", (1008, 756), "grey").save(p, exif=exif)
+    f, src = exif_focal_px(p, 1008, 756)
+    assert f == pytest.approx(4.2 / 5.644 * 4032 / 4, rel=1e-3) and "4.2 mm" in src
+    Image.new("RGB", (64, 48), "grey").save(tmp_path / "plain.jpg")
+    assert exif_focal_px(tmp_path / "plain.jpg", 64, 48) is None
+
+
 # -- the command and the round trip -------------------------------------------------------------------
 def _rectify_cli(rendered, out: Path) -> None:
     argv = ["rectify", *map(str, rendered["paths"]), "--marker-size", str(MARKER_CM), "--fov", str(FOV),
