@@ -522,6 +522,7 @@ CASES += [
     C("rectify-photo-unreadable", ["rectify", "{A}/text.png", *MS, "--out", "{T}/o"], ("text.png",)),
     C("rectify-photo-truncated", ["rectify", "{A}/cut.png", *MS, "--out", "{T}/o"], ("cut.png", "truncated")),
     C("rectify-photo-missing", ["rectify", "{A}/nosuch.jpg", *MS, "--out", "{T}/o"], ("nosuch.jpg",)),
+    C("rectify-photo-folder-empty", ["rectify", "{A}/folder.png", *MS, "--out", "{T}/o"], ("folder.png", "no images")),
     C("rectify-marker-size-zero", ["rectify", PH, "--marker-size", "0", "--out", "{T}/o"], ("--marker-size 0",)),
     C("rectify-marker-size-negative", ["rectify", PH, "--marker-size", "-1.6", "--out", "{T}/o"],
       ("--marker-size -1.6",)),

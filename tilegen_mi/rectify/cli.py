@@ -27,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from .photos import DEFAULT_POWER
 
     p.add_argument("photos", nargs="*", help="phone photos (JPEG/PNG, sRGB) of the sample under the marker sheet's "
-                                             "cut-out, taken with the flash on")
+                                             "cut-out, taken with the flash on, or folders of them")
     p.add_argument("--marker-size", type=float, default=None, metavar="CM",
                    help="the printed side of one marker's black square in cm (1.6 when printed at 100 %%)")
     p.add_argument("--out", default=None, help="output folder: 00.png, ..., parameters.json, rectify.json, "
@@ -73,6 +73,24 @@ def check_arguments(args) -> None:
         raise InputError("--out FOLDER is missing: give the folder for the rectified photos and parameters.json")
 
 
+def expand_photos(args_photos) -> list:
+    """The photo arguments with every folder replaced by the images inside it (sorted by name)."""
+    from pathlib import Path
+
+    from ..maps import list_images
+
+    out = []
+    for a in args_photos:
+        if Path(a).is_dir():
+            found = list_images(a)
+            if not found:
+                raise InputError(f"{a}: a folder with no images (PNG, JPEG, ...); pass the photos or a folder of them")
+            out += found
+        else:
+            out.append(Path(a))
+    return out
+
+
 def run(args) -> int:
     from ..output import OutputFolder, check_output_file
     from .photos import rectify_photos, write_layout
@@ -89,7 +107,7 @@ def run(args) -> int:
     check_arguments(args)
     out = OutputFolder(args.out, "rectify").check()  # before any photo is read
     cv2_module()
-    photos = rectify_photos(args.photos, args.marker_size, args.size, args.fov)
+    photos = rectify_photos(expand_photos(args.photos), args.marker_size, args.size, args.fov)
     path = write_layout(out, photos, args.marker_size, args.light_power)
     if args.json:
         import json
