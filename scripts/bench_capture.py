@@ -24,14 +24,12 @@ alignment (the GAN method matches style, not pixels), each rendered by its own m
   (``pattern_seam``), and a conditional generator follows its pattern across the border;
 * ``band``: :func:`tilegen_mi.tiling.boundary_band` of the captured albedo (lowest-frequency amplitude / mean).
 
-``--timing`` instead measures seconds per step at 256^2 (tile generator + pattern) for every method and
-renderer with the speed levers added one by one, in one run, and projects a 500-step capture.
+Time per step (speed levers, renderers, methods, sizes): ``scripts/bench_speed.py --levers``.
 
 Usage::
 
     python scripts/bench_capture.py --json                       # 4 classes x 4 seeds, 256 px, 500 steps (CPU-hours)
     python scripts/bench_capture.py --size 128 --steps 150 --refine 50 --seeds 900000-900001 --json
-    python scripts/bench_capture.py --timing --json
     python scripts/bench_capture.py --generator-dir runs --json  # runs/<class>/G_ema.safetensors
 """
 from __future__ import annotations
@@ -261,15 +259,6 @@ def run_bench(args) -> dict:
             "default": default, "rows": rows}
 
 
-#: Speed levers measured one by one by ``--timing`` (cumulative, in this order): option overrides, and
-#: whether the filter bank filters through the FFT.
-LEVERS = (
-    ("convolution filter bank, fp32 generator", {"precision": "fp32"}, False),
-    ("+ FFT filter bank", {"precision": "fp32"}, True),
-    ("+ bf16 generator", {"precision": "bf16"}, True),
-)
-
-
 def merge_rows(args) -> dict:
     """Summary and targets of the rows of one or more ``--rows`` files."""
     rows = [json.loads(line) for p in args.merge for line in Path(p).read_text().splitlines() if line.strip()]
@@ -280,44 +269,6 @@ def merge_rows(args) -> dict:
     return {"settings": {"merged": args.merge, "lights": lights, "novel_lights": novel, "methods": methods},
             "summary": summary, "targets": {m: targets(summary, m) for m in ("gan", "gan-refine") if m in methods},
             "rows": rows}
-
-
-def run_timing(args) -> dict:
-    """Seconds per capture step at 256^2 per method and renderer, with the speed levers added one by one
-    (:data:`LEVERS`), all in one run (tile generator and pattern)."""
-    from tilegen_mi.capture import CaptureOptions, capture
-    from tilegen_mi.nets import load_model
-    from tilegen_mi.capture.target import photo_like_target
-    from tilegen_mi.features import get_extractor
-
-    G = load_model("tile", args.generator_dir)[0]
-    tgt = photo_like_target("tile", 900000, res=256)
-    bank = get_extractor("filterbank")
-    out = {"size": 256, "steps": args.timing_steps, "generator": G.source["path"],
-           "threads": torch.get_num_threads(), "rows": []}
-    methods = [m.strip() for m in args.timing_methods.split(",") if m.strip()]
-    renderers = [r.strip() for r in args.timing_renderers.split(",") if r.strip()]
-    for lever, over, fft in LEVERS:
-        bank.fft = fft
-        for method in methods:
-            for r in renderers:
-                if method != "gan" and over.get("precision") == "bf16":
-                    continue  # the generator's precision does not touch the per-pixel methods
-                opts = CaptureOptions(method=method, steps=args.timing_steps, size=256, renderer=r, progress=False,
-                                      init="mean", **over)
-                c0 = time.process_time()
-                res = capture(tgt.photo, "tile", pattern=tgt.pattern if method == "gan" else None,
-                              generator=G if method == "gan" else None, options=opts)
-                cpu = time.process_time() - c0
-                steady = res.timings["per_step_after_first"]
-                out["rows"].append({"lever": lever, "method": method, "renderer": r, "s_per_step": round(steady, 4),
-                                    "first_step_s": round(res.timings["first_step"], 3),
-                                    "cpu_s_per_step": round(cpu / max(1, args.timing_steps), 4),
-                                    "projected_500_steps_s": round(res.timings["setup"] + res.timings["first_step"]
-                                                                   + 499 * steady, 1)})
-                print(json.dumps(out["rows"][-1]), file=sys.stderr, flush=True)
-    bank.fft = True
-    return out
 
 
 def main(argv=None) -> int:
@@ -338,28 +289,20 @@ def main(argv=None) -> int:
     ap.add_argument("--rows", default=None, help="append every finished capture's row (JSON lines) to this file")
     ap.add_argument("--merge", nargs="+", default=None, metavar="ROWS",
                     help="summarise --rows files of earlier (e.g. parallel) runs instead of capturing")
-    ap.add_argument("--timing", action="store_true", help="measure s/step at 256^2, Mitsuba vs built-in")
-    ap.add_argument("--timing-steps", type=int, default=8)
-    ap.add_argument("--timing-renderers", default="mitsuba,builtin", help="renderers timed by --timing")
-    ap.add_argument("--timing-methods", default="gan,pixel,pixel-style", help="capture methods timed by --timing")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    result = run_timing(args) if args.timing else merge_rows(args) if args.merge else run_bench(args)
+    result = merge_rows(args) if args.merge else run_bench(args)
     if args.json:
         print(json.dumps(result, indent=1))
     else:
-        if args.timing:
-            for k, v in result.items():
-                print(k, v)
-        else:
-            for cls, d in result["summary"].items():
-                for m, a in d.items():
-                    print(f"{cls:8s} {m:5s} style {a['style']}  novel {a['style_novel']:.4g}  leakage "
-                          f"{a['leakage']:+.3f} (truth {a['leakage_truth']:+.3f})  map mean err {a['map_mean']}  "
-                          f"seam {a['seam']:.2f}  band {a['band']:.3f}  photo {a['photo']:.4g}  {a['seconds']:.0f}s")
-            print(json.dumps(result["targets"], indent=1))
+        for cls, d in result["summary"].items():
+            for m, a in d.items():
+                print(f"{cls:8s} {m:5s} style {a['style']}  novel {a['style_novel']:.4g}  leakage "
+                      f"{a['leakage']:+.3f} (truth {a['leakage_truth']:+.3f})  map mean err {a['map_mean']}  "
+                      f"seam {a['seam']:.2f}  band {a['band']:.3f}  photo {a['photo']:.4g}  {a['seconds']:.0f}s")
+        print(json.dumps(result["targets"], indent=1))
     return 0
 
 

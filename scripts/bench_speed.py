@@ -13,16 +13,31 @@ other, so the rows share the machine's load (quote them as ratios):
   of the fastest measured one for every capture size and for training (the check that auto is never the
   slow choice lives here, not in a timed test).
 
+``--levers`` instead times the capture step's speed levers at 256² (GAN + Mitsuba, tile, fp32), every
+``before`` (the step as it was: pattern encoder every step, one feature pyramid per rescale, FFT filtering,
+4 spp, 2 threads), each lever alone on top of ``before``, and ``after`` (today's defaults, also with the
+built-in renderer and with the per-pixel method), all in one process with the package's OpenMP wait policy
+(passive); then ``before`` and ``after`` in a second process with OpenMP's default (spinning) wait. Two
+rounds in opposite orders; each row keeps the faster median, so a burst of load on the machine costs one
+round, not the row. ``--curve`` adds today's step at 128², 256² and 512² and, with ``--photos``, the
+multi-photo step with 1 / 3 / 8 photos at 128².
+
 Usage::
 
     python scripts/bench_speed.py --json
     python scripts/bench_speed.py --sizes 128,256,512 --precisions fp32,bf16 --json
+    python scripts/bench_speed.py --levers --curve --photos 1,3,8 --json
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
 import json
+import os
 import statistics
+import subprocess
+import sys
 import time
 
 
@@ -64,6 +79,147 @@ def train_img_s(precision: str, iters: int, threads: int) -> float:
     return iters * opts.batch / (time.perf_counter() - t0)
 
 
+#: Settings of the step as it was and as it is now (see :func:`lever_settings`); a lever row is ``before``
+#: with one setting changed. The OpenMP wait policy is read when torch loads: :func:`run_levers` times it in a
+#: second process.
+BEFORE = {"encoder_once": False, "shared_pyramid": False, "filtering": "fft", "spp": 4, "threads": 2,
+          "channels_last": False, "renderer": "mitsuba", "method": "gan"}
+AFTER = {**BEFORE, "encoder_once": True, "shared_pyramid": True, "filtering": None, "spp": None}
+LEVERS = {
+    "before": {},
+    "+ pattern encoder once per capture": {"encoder_once": True},
+    "+ one shared feature pyramid": {"shared_pyramid": True},
+    "+ separable Gabor filtering": {"filtering": "separable"},
+    "+ direct-convolution filtering": {"filtering": "direct"},
+    "+ Mitsuba 2 spp": {"spp": 2},
+    "+ Mitsuba 1 spp": {"spp": 1},
+    "+ 1 thread": {"threads": 1},
+    "+ channels-last generator": {"channels_last": True},
+}
+#: Today's defaults with another renderer or method (for the comparison rows).
+VARIANTS = {"after": {}, "after, built-in renderer": {"renderer": "builtin"},
+            "after, per-pixel method (fair baseline)": {"method": "pixel"}}
+
+
+@contextlib.contextmanager
+def lever_settings(cfg: dict):
+    """Patch the capture code to the lever settings ``cfg`` for the duration (the old behaviours are
+    reachable only from this benchmark)."""
+    from tilegen_mi.capture import params as params_mod
+    from tilegen_mi.features import FeatureExtractor, FilterBank, get_extractor
+
+    init, stats = params_mod.GanParams.__init__, FilterBank.style_statistics
+    bank = get_extractor("filterbank")
+    filtering = bank.filtering
+    if not cfg["encoder_once"]:  # the pattern encoder inside every step, as before
+        def per_step(self, *a, **k):
+            init(self, *a, **k)
+            self.start = None
+
+        params_mod.GanParams.__init__ = per_step
+    if not cfg["shared_pyramid"]:
+        FilterBank.style_statistics = FeatureExtractor.style_statistics
+    if cfg["filtering"]:
+        bank.filtering = cfg["filtering"]
+    try:
+        yield
+    finally:
+        params_mod.GanParams.__init__, FilterBank.style_statistics, bank.filtering = init, stats, filtering
+
+
+def lever_step(cfg: dict, size: int, steps: int, warmup: int, models: dict, targets: dict) -> dict:
+    """Seconds per step of a tile capture under the lever settings ``cfg`` (median after ``warmup``)."""
+    import torch
+
+    from tilegen_mi.capture import CaptureOptions, capture
+    from tilegen_mi.capture.target import photo_like_target
+    from tilegen_mi.nets import load_model
+
+    torch.set_num_threads(cfg["threads"])
+    key = "channels_last" if cfg["channels_last"] else "plain"
+    if key not in models:
+        G = load_model("tile")[0]
+        models[key] = G.to(memory_format=torch.channels_last) if cfg["channels_last"] else G
+    if size not in targets:
+        targets[size] = photo_like_target("tile", 5, res=size)
+    tgt, gan = targets[size], cfg["method"] == "gan"
+    times = []
+    extra = {"spp": cfg["spp"]} if cfg["spp"] else {}
+    opts = CaptureOptions(method=cfg["method"], steps=warmup + steps, size=size, precision="fp32", progress=False,
+                          threads=cfg["threads"], renderer=cfg["renderer"], **extra)
+    with lever_settings(cfg):
+        res = capture(tgt.photo, "tile", pattern=tgt.pattern if gan else None, generator=models[key] if gan else None,
+                      options=opts, callback=lambda step, rec: times.append(rec["seconds"]))
+    med = statistics.median(times[warmup:])
+    fixed = res.timings["setup"] + res.timings["init"] + res.timings["first_step"] + res.timings["final"]
+    return {"s_per_step": round(med, 4), "projected_500_steps_s": round(fixed + 499 * med, 1)}
+
+
+def lever_table(names: dict, size: int, steps: int, warmup: int) -> dict:
+    """``{name: row}`` for configurations ``names`` (name -> cfg), two rounds in opposite orders, the
+    faster median of each kept (a burst of load costs one round, not the row)."""
+    models, targets, best = {}, {}, {}
+    order = list(names)
+    for rnd in (order, order[::-1]):
+        for n in rnd:
+            r = lever_step(names[n], size, steps, warmup, models, targets)
+            if n not in best or r["s_per_step"] < best[n]["s_per_step"]:
+                best[n] = r
+            print(json.dumps({"config": n, **r}), file=sys.stderr, flush=True)
+    return best
+
+
+def _child(what: str, steps: int, warmup: int, omp: str) -> dict:
+    """This script's ``--child WHAT`` in a fresh interpreter with ``OMP_WAIT_POLICY=omp`` (``"default"``:
+    a value libgomp ignores, so its default spinning applies; the package keeps a value it finds)."""
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE" if omp == "PASSIVE" else "default-spin")
+    arg = json.dumps({"what": what, "steps": steps, "warmup": warmup})
+    out = subprocess.run([sys.executable, __file__, "--child", arg], env=env, capture_output=True, text=True)
+    sys.stderr.write(out.stderr)
+    if out.returncode:
+        raise RuntimeError(f"benchmark child failed (exit {out.returncode})")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def child_main(job: dict) -> dict:
+    """What one ``--child`` process measures: the lever table, or before/after only, or the size curve."""
+    steps, warmup = job["steps"], job["warmup"]
+    if job["what"] == "levers":
+        cfgs = {n: {**BEFORE, **LEVERS[n]} for n in LEVERS}
+        cfgs.update({n: {**AFTER, **v} for n, v in VARIANTS.items()})
+        return lever_table(cfgs, 256, steps, warmup)
+    if job["what"] == "before_after":
+        return lever_table({"before": dict(BEFORE), "after": dict(AFTER)}, 256, steps, warmup)
+    models, targets = {}, {}
+    return {str(n): lever_step(dict(AFTER), n, max(3, steps // (1 + n // 256)), warmup, models, targets)
+            for n in (128, 256, 512)}
+
+
+def run_levers(steps: int, warmup: int, curve: bool, photos: str, kind: str) -> dict:
+    """The lever table (OpenMP passive, the package default), the OpenMP rows, the cost curve."""
+    passive = _child("levers", steps, warmup, "PASSIVE")
+    spin = _child("before_after", steps, warmup, "default")
+    base = passive["before"]["s_per_step"]
+    rows = [{"lever": n, "omp_wait_policy": "PASSIVE", "size": 256, **r,
+             "speedup_vs_before": round(base / r["s_per_step"], 2), "cpu": kind} for n, r in passive.items()]
+    rows += [{"lever": f"{n}, OpenMP default (spinning) wait", "omp_wait_policy": "default", "size": 256, **r,
+              "speedup_vs_before": round(base / r["s_per_step"], 2), "cpu": kind} for n, r in spin.items()]
+    out = {"levers": rows}
+    if curve:
+        out["curve"] = [{"size": int(n), **r, "cpu": kind} for n, r in _child("curve", steps, warmup, "PASSIVE").items()]
+    if photos:
+        spec = importlib.util.spec_from_file_location("bench_multi", os.path.join(os.path.dirname(__file__),
+                                                                                  "bench_multi.py"))
+        bm = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(bm)
+        counts = [int(c) for c in photos.split(",") if c]
+        with contextlib.redirect_stdout(sys.stderr):  # its per-capture lines; this script prints one JSON
+            rep = bm.run(["tile"], 1, 128, max(4, steps), ["gan", "pixel"], counts)
+        out["photos"] = [{"photos": r["photos"], "method": r["method"], "size": 128,
+                          "s_per_step": round(r["per_step_s"], 4), "cpu": kind} for r in rep["rows"]]
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="256", help="capture sides, comma-separated (default 256)")
@@ -74,11 +230,22 @@ def main(argv=None) -> int:
     ap.add_argument("--train-iters", type=int, default=12, help="training iterations per precision (0: skip)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--levers", action="store_true", help="time the capture step's speed levers (see above)")
+    ap.add_argument("--curve", action="store_true", help="with --levers: today's step at 128, 256 and 512 px")
+    ap.add_argument("--photos", default="", help="with --levers: multi-photo step for these photo counts, e.g. 1,3,8")
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.child:
+        print(json.dumps(child_main(json.loads(args.child))))
+        return 0
 
     from tilegen_mi.system.cpu import cpu_info, resolve_precision
 
     info = cpu_info()
+    if args.levers:
+        out = {"cpu": info.to_json(), **run_levers(args.steps, args.warmup, args.curve, args.photos, info.kind)}
+        print(json.dumps(out, indent=1 if args.json else None))
+        return 0
     auto = resolve_precision("auto", threads=args.threads)
     precisions = [p for p in args.precisions.split(",") if p]
     rows = []

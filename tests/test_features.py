@@ -3,6 +3,7 @@ import pickle
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from tilegen_mi import features as feat
 
@@ -195,12 +196,13 @@ def test_extractor_rejects_bad_input():
         feat.get_extractor()(torch.rand(1, 1, 32, 32))
 
 
+@pytest.mark.parametrize("filtering", ["separable", "fft"])
 @pytest.mark.parametrize("padding", ["reflect", "circular"])
-def test_filterbank_fft_matches_direct_convolution(padding):
+def test_filterbank_fast_filtering_matches_direct_convolution(padding, filtering):
+    """The separable and the FFT Gabor passes give the 2-D convolutions' features, statistics and gradients."""
     x = _img(10, 64, b=2)
-    fast = feat.FilterBank(padding=padding).freeze()
-    slow = feat.FilterBank(padding=padding, fft=False).freeze()
-    assert fast.fft and not slow.fft
+    fast = feat.FilterBank(padding=padding, filtering=filtering).freeze()
+    slow = feat.FilterBank(padding=padding, filtering="direct").freeze()
     for a, b in zip(fast(x), slow(x)):
         assert a.shape == b.shape and float((a - b).abs().max()) < 1e-4 * float(b.abs().max())
     va, vb = feat.style_features(x, fast), feat.style_features(x, slow)
@@ -210,3 +212,29 @@ def test_filterbank_fft_matches_direct_convolution(padding):
     (ga,) = torch.autograd.grad(feat.style_features(xa, fast).sum(), xa)
     (gb,) = torch.autograd.grad(feat.style_features(xb, slow).sum(), xb)
     assert float((ga - gb).abs().max()) < 1e-3 * float(gb.abs().max())
+
+
+def test_filterbank_shared_pyramid_equals_one_pyramid_per_halving():
+    """With halving rescales the shared pyramid gives exactly the per-rescale statistics of 2x2-mean
+    rescales (same layout and length as the general path), and gradients agree."""
+    x = _img(11, 64, b=2)
+    ex = feat.FilterBank().freeze()
+    scales = feat.DEFAULT_SCALES
+    shared = feat.style_features(x, ex, scales)
+
+    def per_rescale(img):
+        return torch.cat([ex.style_vector(F.avg_pool2d(img, round(1 / s)) if s < 1 else img) for s in scales], 1)
+
+    ref = per_rescale(x)
+    assert shared.shape == ref.shape
+    assert float((shared - ref).abs().max()) < 1e-5 * float(ref.abs().max())
+    general = feat.FeatureExtractor.style_statistics(ex, x, scales)  # antialiased bilinear rescales
+    assert general.shape == shared.shape
+    assert float((general - shared).abs().mean()) < 0.05 * float(general.abs().mean())
+    xa, xb = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    (ga,) = torch.autograd.grad(feat.style_features(xa, ex, scales).sum(), xa)
+    (gb,) = torch.autograd.grad(per_rescale(xb).sum(), xb)
+    assert float((ga - gb).abs().max()) < 1e-4 * float(gb.abs().max())
+    # a size the deepest halving does not divide takes the general path (same layout)
+    odd = _img(12, 66)
+    assert torch.equal(feat.style_features(odd, ex, scales), feat.FeatureExtractor.style_statistics(ex, odd, scales))

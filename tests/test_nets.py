@@ -196,6 +196,25 @@ def test_fixed_phase_argument(G_cond):
         G_cond.synthesis(ws, p, noise, phase=torch.zeros(2, 2, dtype=torch.int64).repeat(2, 1))
 
 
+@pytest.mark.parametrize("shift", [0, 3])
+def test_encoded_start_features_reproduce_synthesis(G_cond, shift):
+    """``start=G.encode(pattern, phase)`` (the capture's once-per-capture encoder pass) gives exactly the maps
+    of a full synthesis with that phase, at any phase, and gradients still reach ws and the noise."""
+    p = torch.roll(_brick_pattern(32), shift, 3)
+    noise = [n.requires_grad_(True) for n in G_cond.make_noise(1, 32)]
+    ws = G_cond.mapping_forward(torch.randn(1, 16)).detach().requires_grad_(True)
+    ph = G_cond.pattern_phase(p, noise[0])
+    with torch.no_grad():
+        start = G_cond.encode(p, ph)
+        full = G_cond.synthesis(ws, p, noise, phase=ph)
+    fast = G_cond.synthesis(ws, p, noise, phase=ph, start=start)
+    assert torch.allclose(fast, full, atol=1e-6)
+    fast.sum().backward()
+    assert ws.grad.abs().sum() > 0 and all(n.grad is not None for n in noise)
+    with pytest.raises(ValueError, match="phase"):
+        G_cond.encode(p)
+
+
 def test_larger_pattern_gives_larger_output(G_cond, G_uncond):
     p = _brick_pattern(64, rows=8, cols=4)
     with torch.no_grad():

@@ -135,3 +135,20 @@ def test_resume_does_not_inherit_a_time_box(tmp_path):
     assert resolve_options(args).minutes is None
     args.minutes = 10.0
     assert resolve_options(args).minutes == 10.0
+
+
+@pytest.mark.parametrize("given", [None, "ACTIVE"])
+def test_openmp_wait_policy_default_is_set_before_torch(given):
+    """Importing the package puts OMP_WAIT_POLICY=PASSIVE into the environment before torch loads (idle
+    OpenMP threads sleep instead of spinning on cores other processes need); a user's own value wins."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if given:
+        env["OMP_WAIT_POLICY"] = given
+    code = ("import os, tilegen_mi, torch; from tilegen_mi.system.threads import openmp_settings; "
+            "s = openmp_settings(); print(s['OMP_WAIT_POLICY'], s['set_before_torch'])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [given or "PASSIVE", "True"]

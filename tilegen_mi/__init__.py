@@ -2,6 +2,10 @@
 
 Heavy modules (torch, Mitsuba) load lazily: ``tilegen_mi.Material`` imports torch on first use.
 """
+from .system.threads import apply_openmp_defaults as _apply_openmp_defaults
+
+_apply_openmp_defaults()  # before anything imports torch (see tilegen_mi.system.threads)
+
 __version__ = "0.1.0"
 
 __all__ = ["Material", "height_to_normal", "__version__"]

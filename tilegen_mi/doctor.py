@@ -279,8 +279,10 @@ def collect(kernel: bool = True, timeout: float = 180.0) -> dict:
     try:
         import torch
 
+        from .system.threads import openmp_settings
+
         report["torch"] = {"threads": torch.get_num_threads(), "cuda_available": bool(torch.cuda.is_available()),
-                           "cuda_build": torch.version.cuda}
+                           "cuda_build": torch.version.cuda, "openmp": openmp_settings()}
     except Exception as e:  # reported by the package check already
         report["torch"] = {"error": str(e)}
     report["cpu_count"] = os.cpu_count()
@@ -341,8 +343,9 @@ def format_report(rep: dict) -> str:
             lines.append(f"precision: auto -> {pa['precision']} ({pa['reason']})")
     dj = rep.get("drjit", {})
     if "thread_count" in dj:
-        lines.append(f"threads:  Dr.Jit {dj['thread_count']}, torch {rep['torch'].get('threads')}, "
-                     f"CPUs {rep['cpu_count']}")
+        omp = rep["torch"].get("openmp", {})
+        lines.append(f"threads:  Dr.Jit {dj['thread_count']}, torch {rep['torch'].get('threads')} "
+                     f"(OpenMP wait policy {omp.get('OMP_WAIT_POLICY') or 'default'}), CPUs {rep['cpu_count']}")
     c = rep["cache"]
     lines.append(f"cache:    {c['path']} ({'writable' if c['writable'] else 'NOT writable'}, {c['source']})")
     lines.append(f"weights:  {', '.join(rep['weights']['found']) or 'none'}  ({rep['weights']['dir']})")

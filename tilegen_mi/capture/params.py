@@ -58,6 +58,11 @@ class GanParams:
         # phase-aligned generators: fix the pattern's phase once, so that optimising the noise (which breaks
         # ties of symmetric patterns) can never switch it mid-capture
         self.phase = G.pattern_phase(pattern, self.noise[0]) if G.phase_aligned else None
+        # the pattern and its phase are fixed, so the encoder's output is too: computed once, not every step
+        self.start = None
+        if G.cfg.conditional:
+            with torch.no_grad():
+                self.start = G.encode(pattern, self.phase)
 
     def tensors(self) -> list[torch.Tensor]:
         return [self.ws, *self.noise]
@@ -66,7 +71,8 @@ class GanParams:
         """(1, C, m, m) float32 maps; ``full=True`` forces a float32 forward pass."""
         fast = self.precision == "bf16" and not full
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=fast):
-            x = self.G.synthesis(self.ws, self.pattern, self.noise, size=self.m, phase=self.phase)
+            x = self.G.synthesis(self.ws, self.pattern, self.noise, size=self.m, phase=self.phase,
+                                 start=None if full else self.start)
         return x.float()
 
     def latent(self) -> dict:

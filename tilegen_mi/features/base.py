@@ -78,6 +78,11 @@ class FeatureExtractor(nn.Module):
         """
         return torch.cat([g.flatten(1) for g in gram_matrices(self(x))], 1)
 
+    def style_statistics(self, img: torch.Tensor, scales: Sequence[float]) -> torch.Tensor:
+        """The style vector of :func:`style_features`: :meth:`style_vector` of every rescale of ``img``,
+        concatenated (an extractor may compute the same statistics with shared work)."""
+        return torch.cat([self.style_vector(_rescale(img, s)) for s in scales], 1)
+
 
 def gram_matrices(feats: Iterable[torch.Tensor]) -> list[torch.Tensor]:
     """Gram matrices ``F F^T / (H W)`` of feature maps.
@@ -130,14 +135,9 @@ def style_features(img: torch.Tensor, extractor: nn.Module, scales: Sequence[flo
     Returns:
         (B, N) style vector; :func:`style_distance` is the mean absolute difference of two of these.
     """
-    parts = []
-    for s in scales:
-        x = _rescale(img, s)
-        if isinstance(extractor, FeatureExtractor):
-            parts.append(extractor.style_vector(x))
-        else:
-            parts += [g.flatten(1) for g in gram_matrices(extractor(x))]
-    return torch.cat(parts, 1)
+    if isinstance(extractor, FeatureExtractor):
+        return extractor.style_statistics(img, scales)
+    return torch.cat([g.flatten(1) for s in scales for g in gram_matrices(extractor(_rescale(img, s)))], 1)
 
 
 def style_distance_to(img: torch.Tensor, target_grams: torch.Tensor, extractor: nn.Module,

@@ -9,9 +9,10 @@ import torch
 import torch.nn.functional as F
 
 from ..periodic import pad2d
-from .base import FeatureExtractor, gram_matrices, pyramid
+from ..shapes import check_shape
+from .base import FeatureExtractor, pyramid
 
-__all__ = ["FilterBank"]
+__all__ = ["FILTERINGS", "FilterBank"]
 
 
 def _gabor_bank(size: int, sigma: float, wavelength: float, orientations: int = 4) -> torch.Tensor:
@@ -28,6 +29,60 @@ def _gabor_bank(size: int, sigma: float, wavelength: float, orientations: int = 
             g = g - env * (g.sum() / env.sum())  # zero mean
             ks.append(g / g.abs().sum())
     return torch.stack(ks)[:, None].float()
+
+
+def _separable_gabor(size: int, sigma: float, wavelength: float, orientations: int = 4
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The kernels of :func:`_gabor_bank` as two 1-D passes with the same responses.
+
+    The envelope and the carrier are separable: ``env(x, y) exp(i w.(x, y)) = a(y) b(x)`` with complex
+    ``a``, ``b``; the even/odd kernels are the real/imaginary parts minus ``m * env`` (the zero-mean term, itself
+    separable), divided by their L1 norms. So a horizontal pass with ``(Re b_k, Im b_k)`` per orientation and
+    the envelope's row factor, then a vertical pass that combines them (complex product, zero-mean term,
+    norm), gives every even/odd response.
+
+    Returns:
+        ``wh`` (2 O + 1, 1, 1, size) and ``wv`` (2 O, 2 O + 1, size, 1) float32, O = ``orientations``, for
+        ``conv2d(conv2d(padded, wh), wv)``; output channels in the order of :func:`_gabor_bank`.
+    """
+    r = torch.arange(size, dtype=torch.float64) - (size - 1) / 2
+    e = torch.exp(-r ** 2 / (2 * sigma ** 2))
+    env = e[:, None] * e[None, :]
+    o = int(orientations)
+    wh = torch.zeros(2 * o + 1, 1, 1, size, dtype=torch.float64)
+    wv = torch.zeros(2 * o, 2 * o + 1, size, 1, dtype=torch.float64)
+    wh[2 * o, 0, 0] = e
+    for k in range(o):
+        th = math.pi * k / o
+        wx, wy = 2 * math.pi * math.cos(th) / wavelength, 2 * math.pi * math.sin(th) / wavelength
+        bx = e * torch.exp(1j * wx * r)  # row factor (along x)
+        ay = e * torch.exp(1j * wy * r)  # column factor (along y)
+        full = ay[:, None] * bx[None, :]
+        wh[2 * k, 0, 0], wh[2 * k + 1, 0, 0] = bx.real, bx.imag
+        for j, part in enumerate((full.real, full.imag)):  # even, odd
+            m = part.sum() / env.sum()
+            norm = (part - m * env).abs().sum()
+            sign = (1.0, -1.0) if j == 0 else (1.0, 1.0)
+            re_a, im_a = (ay.real, ay.imag) if j == 0 else (ay.imag, ay.real)
+            wv[2 * k + j, 2 * k, :, 0] = sign[0] * re_a / norm   # Re: Hr Re a - Hi Im a; Im: Hr Im a + Hi Re a
+            wv[2 * k + j, 2 * k + 1, :, 0] = sign[1] * im_a / norm
+            wv[2 * k + j, 2 * o, :, 0] = -m * e / norm
+    return wh.float(), wv.float()
+
+
+def _separable_filter(x: torch.Tensor, banks: list[tuple[torch.Tensor, torch.Tensor]], mode: str
+                      ) -> list[torch.Tensor]:
+    """Filter every channel of ``x`` (B, C, H, W) with every separable bank (:func:`_separable_gabor`):
+    returns, per bank, (B, C * 2O, H, W) ordered channel-major, the same values as
+    ``F.conv2d(pad2d(x, k//2, k//2, mode), bank)`` per channel."""
+    b, c, h, w = x.shape
+    xr = x.reshape(b * c, 1, h, w)
+    out = []
+    for wh, wv in banks:
+        p = wh.shape[-1] // 2
+        r = F.conv2d(F.conv2d(pad2d(xr, p, p, mode), wh), wv)
+        out.append(r.reshape(b, c * wv.shape[0], h, w))
+    return out
 
 
 def _gauss_blur(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.Tensor:
@@ -55,6 +110,8 @@ def _local_mean(x: torch.Tensor, sigma: float, mode: str = "circular") -> torch.
 
 #: Smallest image side filtered through the FFT (smaller pyramid levels use direct convolution).
 FFT_MIN_SIDE = 32
+#: The ways :class:`FilterBank` can compute its Gabor responses (see its ``filtering`` argument).
+FILTERINGS = ("separable", "fft", "direct")
 
 
 def _nice(n: int) -> int:
@@ -176,10 +233,11 @@ class FilterBank(FeatureExtractor):
         moments: weighted Gram blocks plus channel means/stds (True) or the plain Gram vector (False).
         stat_scale: overall factor of the weighted statistics (keeps the distance in the range of the
             plain Gram distance of the v1 bank, which the capture's L1 weight was set against).
-        fft: filter levels of side >= :data:`FFT_MIN_SIDE` through the FFT (the same responses as the
-            direct convolutions up to float rounding; forward and backward several times faster on the
-            CPU, where the backward pass of these thin convolutions is slow). ``False``: direct
-            convolutions everywhere.
+        filtering: how the Gabor responses are computed, all with the same values up to float rounding:
+            ``"separable"`` (the default and fastest: each oriented Gabor pair is a complex separable
+            kernel, so two thin 1-D passes per band, :func:`_separable_gabor`), ``"fft"`` (levels of side
+            >= :data:`FFT_MIN_SIDE` through one FFT, direct convolution below) or ``"direct"`` (2-D
+            convolutions). Kept selectable so that the speed benchmarks can measure each.
     """
 
     name = "filterbank"
@@ -188,9 +246,11 @@ class FilterBank(FeatureExtractor):
                  norm_sigma: float = 8.0, padding: str = "reflect", orientations: int = 4,
                  lum_bands: Sequence[tuple[int, float, float]] = _LUM_BANDS,
                  opp_bands: Sequence[tuple[int, float, float]] = _OPP_BANDS, moments: bool = True,
-                 stat_scale: float = 0.55, fft: bool = True):
+                 stat_scale: float = 0.55, filtering: str = "separable"):
         super().__init__()
-        self.fft = bool(fft)
+        if filtering not in FILTERINGS:
+            raise ValueError(f"filtering must be one of {FILTERINGS}, got {filtering!r}")
+        self.filtering = filtering
         self._spectra = _SpectrumCache()
         if padding not in ("reflect", "circular"):
             raise ValueError(f"padding must be 'reflect' or 'circular', got {padding!r}")
@@ -207,14 +267,14 @@ class FilterBank(FeatureExtractor):
         self.register_buffer("opp", opp.view(2, 3, 1, 1), persistent=False)
         self._lum = []
         self._opp = []
-        for i, (k, sg, wl) in enumerate(lum_bands):
-            self.register_buffer(f"g_lum{i}", _gabor_bank(int(k), float(sg), float(wl), orientations),
-                                 persistent=False)
-            self._lum.append(f"g_lum{i}")
-        for i, (k, sg, wl) in enumerate(opp_bands):
-            self.register_buffer(f"g_opp{i}", _gabor_bank(int(k), float(sg), float(wl), orientations),
-                                 persistent=False)
-            self._opp.append(f"g_opp{i}")
+        for names, prefix, bands in ((self._lum, "g_lum", lum_bands), (self._opp, "g_opp", opp_bands)):
+            for i, (k, sg, wl) in enumerate(bands):
+                args = (int(k), float(sg), float(wl), orientations)
+                self.register_buffer(f"{prefix}{i}", _gabor_bank(*args), persistent=False)
+                wh, wv = _separable_gabor(*args)
+                self.register_buffer(f"{prefix}{i}_h", wh, persistent=False)
+                self.register_buffer(f"{prefix}{i}_v", wv, persistent=False)
+                names.append(f"{prefix}{i}")
         n_tex = orientations * len(lum_bands)
         n_opp = 2 * orientations * len(opp_bands)
         c = 3 + n_tex + n_opp
@@ -238,43 +298,35 @@ class FilterBank(FeatureExtractor):
 
     def _features(self, xn):
         x = (xn * self.std + self.mean).clamp(0.0, 1.0)  # the bank works on display values
-        out = []
-        for x in pyramid(x, self.levels, min_side=12):
-            lum = x.mean(1, keepdim=True)
-            chrom = x[:, :2] / (x.sum(1, keepdim=True) + 0.03)
-            resp = [lum, chrom * self.kc]
-            ln = lum / (_local_mean(lum, self.norm_sigma, self.padding) + 0.02)
-            if self.fft and min(x.shape[-2:]) >= FFT_MIN_SIDE:
-                resp += self._fft_responses(x, ln)
-                out.append(torch.cat(resp, 1))
-                continue
-            for name in self._lum:
-                bank = getattr(self, name)
-                p = bank.shape[-1] // 2
-                resp.append(_energy(F.conv2d(pad2d(ln, p, p, self.padding), bank)) * self.kt)
-            if self._opp:
-                opp = F.conv2d((x - self.mean) / self.std, self.opp)
-                for name in self._opp:
-                    bank = getattr(self, name)
-                    p, nb = bank.shape[-1] // 2, bank.shape[0]
-                    r = F.conv2d(pad2d(opp, p, p, self.padding), bank.repeat(2, 1, 1, 1), groups=2)
-                    resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
-            out.append(torch.cat(resp, 1))
-        return out
+        return [self._level_features(x) for x in pyramid(x, self.levels, min_side=12)]
 
-    def _fft_responses(self, x: torch.Tensor, ln: torch.Tensor) -> list[torch.Tensor]:
-        """The texture channels of one level through the FFT (same values and order as the convolutions)."""
-        lum_banks = [(n, getattr(self, n)) for n in self._lum]
-        pad = max(b.shape[-1] // 2 for _, b in lum_banks)
-        resp = [_energy(r) * self.kt for r in _fft_filter(ln, lum_banks, pad, self.padding, self._spectra)]
+    def _level_features(self, x: torch.Tensor) -> torch.Tensor:
+        """The (B, C, H, W) feature channels of one pyramid level ``x`` (display values in [0, 1])."""
+        lum = x.mean(1, keepdim=True)
+        chrom = x[:, :2] / (x.sum(1, keepdim=True) + 0.03)
+        resp = [lum, chrom * self.kc]
+        ln = lum / (_local_mean(lum, self.norm_sigma, self.padding) + 0.02)
+        resp += [_energy(r) * self.kt for r in self._filter(ln, self._lum)]
         if self._opp:
             opp = F.conv2d((x - self.mean) / self.std, self.opp)
-            opp_banks = [(n, getattr(self, n)) for n in self._opp]
-            pad = max(b.shape[-1] // 2 for _, b in opp_banks)
-            for (_, bank), r in zip(opp_banks, _fft_filter(opp, opp_banks, pad, self.padding, self._spectra)):
-                nb = bank.shape[0]
+            for name, r in zip(self._opp, self._filter(opp, self._opp)):
+                nb = getattr(self, name).shape[0]
                 resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
-        return resp
+        return torch.cat(resp, 1)
+
+    def _filter(self, x: torch.Tensor, names: list[str]) -> list[torch.Tensor]:
+        """Gabor responses of every channel of ``x`` for the banks ``names``, per bank (B, C * 2O, H, W)
+        channel-major, computed as :attr:`filtering` says (same values every way)."""
+        if self.filtering == "separable":
+            return _separable_filter(x, [(getattr(self, f"{n}_h"), getattr(self, f"{n}_v")) for n in names],
+                                     self.padding)
+        banks = [(n, getattr(self, n)) for n in names]
+        if self.filtering == "fft" and min(x.shape[-2:]) >= FFT_MIN_SIDE:
+            pad = max(b.shape[-1] // 2 for _, b in banks)
+            return _fft_filter(x, banks, pad, self.padding, self._spectra)
+        c = x.shape[1]
+        return [F.conv2d(pad2d(x, b.shape[-1] // 2, b.shape[-1] // 2, self.padding), b.repeat(c, 1, 1, 1), groups=c)
+                for _, b in banks]
 
     def style_vector(self, x: torch.Tensor) -> torch.Tensor:
         """Weighted Gram entries plus channel means and standard deviations of every level.
@@ -288,14 +340,48 @@ class FilterBank(FeatureExtractor):
         """
         if not self.moments:
             return super().style_vector(x)
-        feats = self(x)
-        parts = []
-        w = self.gram_weight.to(feats[0].dtype)
+        return torch.cat([self._level_stats(f) for f in self(x)], 1) * self.stat_scale
+
+    def _level_stats(self, f: torch.Tensor) -> torch.Tensor:
+        """(B, C^2 + 2C): the weighted Gram entries, channel means and standard deviations of one level."""
+        b, c, h, wd = f.shape
+        m = f.reshape(b, c, h * wd)
+        g = torch.bmm(m, m.transpose(1, 2)) / (h * wd)
+        mu = m.mean(2)
+        sd = torch.sqrt((m - mu.unsqueeze(2)).pow(2).mean(2) + 1e-8)
         sw = _STAT_WEIGHTS
-        for f, g in zip(feats, gram_matrices(feats)):
-            b, c, h, wd = f.shape
-            m = f.reshape(b, c, h * wd)
-            mu = m.mean(2)
-            sd = torch.sqrt((m - mu.unsqueeze(2)).pow(2).mean(2) + 1e-8)
-            parts += [(g * w).flatten(1), mu * sw["mean"], sd * sw["std"]]
-        return torch.cat(parts, 1) * self.stat_scale
+        return torch.cat([(g * self.gram_weight.to(f.dtype)).flatten(1), mu * sw["mean"], sd * sw["std"]], 1)
+
+    def style_statistics(self, img: torch.Tensor, scales: Sequence[float]) -> torch.Tensor:
+        """The style vector over ``scales`` with one shared pyramid when every rescale is a halving.
+
+        A rescale by 2^-k then meets the same 2x2 average pyramid as the full image from its level k on, so
+        each distinct level is filtered once and its statistics are repeated where every rescale reaches it:
+        the vector has the layout and length of the general path (one pyramid per rescale), so vectors of
+        either path compare. The rescale itself is the 2x2 mean of the pyramid here instead of an
+        antialiased bilinear resize. Other scales, sizes not divisible by the deepest halving, or
+        ``moments=False`` take the general path.
+        """
+        check_shape(img, "B,3,H,W", "feature extractor input")
+        h, w = img.shape[-2:]
+        ks = [round(-math.log2(s)) if s > 0 else -1 for s in scales]
+        if (not self.moments or any(k < 0 or 2.0 ** -k != s for k, s in zip(ks, scales))
+                or h % 2 ** max(ks) or w % 2 ** max(ks)):
+            return super().style_statistics(img, scales)
+        order = []  # (rescale, level) -> shared level k + level, in the general path's order
+        for k in ks:
+            side = min(h, w) >> k
+            for lev in range(self.levels):  # the pyramid's stopping rule on the rescaled sizes
+                if lev:
+                    if side < 12:
+                        break
+                    side //= 2
+                order.append(k + lev)
+        x = img.to(self.mean.dtype).clamp(0.0, 1.0)
+        stats = {}
+        for lev in range(max(order) + 1):
+            if lev:
+                x = F.avg_pool2d(x, 2)
+            if lev in order:
+                stats[lev] = self._level_stats(self._level_features(x))
+        return torch.cat([stats[lev] for lev in order], 1) * self.stat_scale

@@ -42,7 +42,7 @@ import torch.nn as nn
 
 from .ops import (CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps,
                   upsample2x)
-from .phase import align_inputs, broadcast_phase, canonical_phase, unalign
+from .phase import align_inputs, broadcast_phase, canonical_phase, roll_each, unalign
 from ..errors import InputError
 from ..periodic import shift_periodic
 
@@ -209,10 +209,8 @@ class TileGenerator(nn.Module):
 
     # -- latent side --------------------------------------------------------------------------
     def mapping_forward(self, z: torch.Tensor, truncation: float = 1.0, update_w_avg: bool | None = None):
-        """Map z (B, z_dim) to ws (B, num_ws, w_dim), with truncation toward ``w_avg``.
-
-        In training mode (or with ``update_w_avg=True``) the running ``w_avg`` is updated.
-        """
+        """Map z (B, z_dim) to ws (B, num_ws, w_dim), with truncation toward ``w_avg``; in training mode (or
+        with ``update_w_avg=True``) the running ``w_avg`` is updated."""
         if z.ndim != 2 or z.shape[1] != self.z_dim:
             raise ValueError(f"z must have shape (B, {self.z_dim}), got {tuple(z.shape)}")
         w = self.mapping(z)
@@ -265,22 +263,16 @@ class TileGenerator(nn.Module):
 
     def make_noise(self, batch: int, size: int | Sequence[int] | None = None,
                    generator: torch.Generator | None = None) -> list[torch.Tensor]:
-        """Fresh N(0, 1) noise inputs for an output of ``size`` (default: the training resolution).
-
-        Returns:
-            List of tensors (B, C, h, w): for unconditional models with a spatial latent the first entry is
-            the (B, L, S, S) latent field, followed by one (B, 1, r, r) map per synthesis conv.
-        """
+        """Fresh N(0, 1) noise inputs for an output of ``size`` (default: the training resolution): a list of
+        (B, C, h, w), the (B, L, S, S) spatial latent first (unconditional models with one), then one per conv."""
         size = self.cfg.res if size is None else size
         dev = self.w_avg.device
         return [torch.randn(batch, *shp, generator=generator).to(dev) for shp in self.noise_shapes(size)]
 
     def shift_noise(self, noise: list[torch.Tensor], dy: float, dx: float, size) -> list[torch.Tensor]:
-        """Translate every noise entry consistently with an output shift of (dy, dx) output pixels.
-
-        Entry of height h is shifted by ``dy * h / H`` (integer part rolled, fraction bilinear, periodic).
-        For phase-aligned models all conv noise is full-resolution, so integer shifts are exact rolls.
-        """
+        """Translate every noise entry consistently with an output shift of (dy, dx) output pixels: an entry of
+        height h by ``dy * h / H`` (integer part rolled, fraction bilinear, periodic; phase-aligned models'
+        full-resolution conv noise is rolled exactly for integer shifts)."""
         h, w = self.check_size(size)
         return [shift_periodic(n, dy * n.shape[-2] / h, dx * n.shape[-1] / w) for n in noise]
 
@@ -346,11 +338,9 @@ class TileGenerator(nn.Module):
                 raise InputError("pattern: this generator is conditional; pass a pattern (B, 1, H, W) in [0, 1]")
             if pattern.ndim != 4 or pattern.shape[1] != 1:
                 raise InputError(f"pattern must have shape (B, 1, H, W), got {tuple(pattern.shape)}")
-            if pattern.shape[0] != b:
-                if pattern.shape[0] == 1:
-                    pattern = pattern.expand(b, -1, -1, -1)
-                else:
-                    raise InputError(f"pattern batch {pattern.shape[0]} does not match ws batch {b}")
+            if pattern.shape[0] not in (1, b):
+                raise InputError(f"pattern batch {pattern.shape[0]} does not match ws batch {b}")
+            pattern = pattern.expand(b, -1, -1, -1)
             size = tuple(pattern.shape[-2:])
         size = self.check_size(self.cfg.res if size is None else size)
         if noise is None:
@@ -383,15 +373,14 @@ class TileGenerator(nn.Module):
         return [self._stride()] * self.noise_offset + [self._block_stride(i // 2) for i in range(2 * self.cfg.n_up)]
 
     def synthesis_network(self, ws: torch.Tensor, pattern: torch.Tensor | None, noise: list[torch.Tensor],
-                          size, offset: tuple[int, int] | None = None) -> torch.Tensor:
-        """The network proper on (phase-aligned) inputs: start grid, synthesis blocks, output activation.
-
-        ``noise`` holds one entry per layer at that layer's resolution (phase-aligned full-resolution fields
-        already subsampled); ``size`` and ``offset`` as in :meth:`start_grid`. No validation, no rolls:
+                          size, offset: tuple[int, int] | None = None, start: torch.Tensor | None = None) -> torch.Tensor:
+        """The network proper on (phase-aligned) inputs: start grid (or the given ``start`` features), synthesis
+        blocks, output activation. ``noise`` holds one entry per layer at that layer's resolution (phase-aligned
+        fields already subsampled); ``size`` and ``offset`` as in :meth:`start_grid`. No validation, no rolls:
         :meth:`synthesis` and tiled synthesis (:mod:`tilegen_mi.nets.tiled`) call it.
         """
         k = self.noise_offset
-        x = self.start_grid(pattern, ws.shape[0], size, noise[0] if k else None, offset)
+        x = start if start is not None else self.start_grid(pattern, ws.shape[0], size, noise[0] if k else None, offset)
         skip = None
         for i, tm in enumerate(self.to_maps):
             x = self.convs[2 * i](x, ws[:, 2 * i], noise[k + 2 * i])
@@ -401,7 +390,7 @@ class TileGenerator(nn.Module):
 
     def synthesis(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,
                   noise: list[torch.Tensor] | None = None, size: int | Sequence[int] | None = None,
-                  phase: torch.Tensor | None = None) -> torch.Tensor:
+                  phase: torch.Tensor | None = None, start: torch.Tensor | None = None) -> torch.Tensor:
         """Generate maps from style vectors.
 
         Args:
@@ -413,6 +402,7 @@ class TileGenerator(nn.Module):
             phase: phase-aligned models: (B, 2) or (1, 2) integer phase to align the pattern with; default
                 :meth:`pattern_phase` of ``pattern``. Pass a fixed phase when the pattern is fixed and the
                 phase must not be recomputed (it is piecewise constant in the pattern anyway).
+            start: conditional models: :meth:`encode` of this pattern and phase, reused while both stay fixed.
 
         Returns:
             (B, C, H, W) maps in [0, 1]: albedo RGB (linear), height, roughness(, metallic).
@@ -421,10 +411,19 @@ class TileGenerator(nn.Module):
         if self.phase_aligned:
             phase = self.resolve_phase(phase, pattern, noise, ws.shape[0])
             pattern, noise = align_inputs(pattern, noise, phase, self.layer_noise_strides())
-        out = self.synthesis_network(ws, pattern, noise, size)
+        out = self.synthesis_network(ws, pattern, noise, size, start=start)
         if self.phase_aligned:
             out = unalign(out, phase)
         return out
+
+    def encode(self, pattern: torch.Tensor, phase: torch.Tensor | None = None) -> torch.Tensor:
+        """Conditional models: the start features that :meth:`synthesis` computes from ``pattern`` (aligned to
+        ``phase`` first; phase-aligned models need it), to pass back as ``start=`` while the pattern is fixed."""
+        if self.phase_aligned:
+            if phase is None:
+                raise InputError("encode: a phase-aligned generator needs the pattern's phase (see pattern_phase)")
+            pattern = roll_each(pattern, broadcast_phase(phase, pattern.shape[0]), -1)
+        return self.start_grid(pattern, pattern.shape[0], pattern.shape[-2:])
 
     def synthesis_tiled(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,
                         noise: list[torch.Tensor] | None = None, size: int | Sequence[int] | None = None,
