@@ -17,7 +17,7 @@ from typing import Optional
 import numpy as np
 
 CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
-                 "--disable-gpu-sandbox", "--allow-file-access-from-files"]
+                 "--disable-gpu-sandbox"]  # --no-sandbox: CI runs as root
 
 
 def find_chromium() -> Optional[str]:
