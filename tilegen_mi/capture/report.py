@@ -195,7 +195,7 @@ def _viewer(files: dict[str, str]) -> str:
         return ""
     src = html.escape(files["viewer"])
     return (f'<h2>Interactive view (<a href="{src}">open on its own</a>)</h2>'
-            f'<iframe src="{src}" title="material viewer" style="width:100%;height:940px;border:1px solid #ccc">'
+            f'<iframe src="{src}" title="material viewer" style="width:100%;height:1220px;border:1px solid #ccc">'
             f'</iframe>')
 
 
