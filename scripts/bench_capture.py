@@ -228,7 +228,7 @@ def run_bench(args) -> dict:
             if method == "gan" and cls not in gens:
                 gens[cls] = load_model(cls, args.generator_dir)[0]
             opts = CaptureOptions(steps=args.steps, size=n, renderer=args.renderer, seed=seed, progress=False,
-                                  refine=args.refine if label == "gan-refine" else 0, **over)
+                                  refine=args.refine if label == "gan-refine" else 0, spp=args.spp, **over)
             t0 = time.perf_counter()
             G = gens[cls] if method == "gan" else None
             res = capture(tgt.photo, cls, pattern=tgt.pattern if method == "gan" else None, generator=G,
@@ -283,6 +283,7 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", type=int, default=150, help="refinement steps of gan-refine (default 150)")
     ap.add_argument("--seeds", default="900000-900003", help="held-out procedural seeds (default 4 per class)")
     ap.add_argument("--renderer", default="mitsuba", choices=("mitsuba", "builtin"))
+    ap.add_argument("--spp", type=int, default=4, help="Mitsuba samples per pixel in the loop (default 4, the capture default)")
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or <class>/G_ema.safetensors "
                                                           "(default: the shipped weights)")
     ap.add_argument("--out", default=None, help="also write every capture folder here")

@@ -143,16 +143,23 @@ def lever_step(cfg: dict, size: int, steps: int, warmup: int, models: dict, targ
     if size not in targets:
         targets[size] = photo_like_target("tile", 5, res=size)
     tgt, gan = targets[size], cfg["method"] == "gan"
-    times = []
+    times, cpu = [], [time.process_time()]
+
+    def record(step, rec):  # wall seconds of the step, and this process's CPU seconds (all its threads)
+        times.append(rec["seconds"])
+        cpu.append(time.process_time())
+
     extra = {"spp": cfg["spp"]} if cfg["spp"] else {}
     opts = CaptureOptions(method=cfg["method"], steps=warmup + steps, size=size, precision="fp32", progress=False,
                           threads=cfg["threads"], renderer=cfg["renderer"], **extra)
     with lever_settings(cfg):
         res = capture(tgt.photo, "tile", pattern=tgt.pattern if gan else None, generator=models[key] if gan else None,
-                      options=opts, callback=lambda step, rec: times.append(rec["seconds"]))
+                      options=opts, callback=record)
     med = statistics.median(times[warmup:])
+    cpu_med = statistics.median(b - a for a, b in zip(cpu[warmup:-1], cpu[warmup + 1:]))
     fixed = res.timings["setup"] + res.timings["init"] + res.timings["first_step"] + res.timings["final"]
-    return {"s_per_step": round(med, 4), "projected_500_steps_s": round(fixed + 499 * med, 1)}
+    return {"s_per_step": round(med, 4), "cpu_s_per_step": round(cpu_med, 4),
+            "projected_500_steps_s": round(fixed + 499 * med, 1)}
 
 
 def lever_table(names: dict, size: int, steps: int, warmup: int) -> dict:

@@ -284,8 +284,12 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         else:
             gen.append(gen_maps(G, seed * 100000 + i, pat)[0])
     gen = torch.cat(gen)
-    for fname, fn in (("filterbank", lambda m: filterbank_features(m, hs)), ("mapstats", mapstats_features)):
-        fr, fg, ff = standardise(fn(ref_maps), fn(gen), fn(floor_maps))
+    # the held-out data's own normal intensity (as the procedural training bank sets it) for the reference and
+    # floor sets, the model's for its samples: every model is scored against the same reference features
+    ref_hs = get_class(cls).height_scale_at(res * fs)
+    result["height_scale"] = {"model": hs, "data": ref_hs}
+    for fname, fn in (("filterbank", filterbank_features), ("mapstats", lambda m, _h: mapstats_features(m))):
+        fr, fg, ff = standardise(fn(ref_maps, ref_hs), fn(gen, hs), fn(floor_maps, ref_hs))
         result[f"kid_{fname}"] = round(kid(fg, fr), 5)
         result[f"kid_{fname}_floor"] = round(kid(ff, fr), 5)
     if kid_only:

@@ -234,10 +234,10 @@ class FilterBank(FeatureExtractor):
         stat_scale: overall factor of the weighted statistics (keeps the distance in the range of the
             plain Gram distance of the v1 bank, which the capture's L1 weight was set against).
         filtering: how the Gabor responses are computed, all with the same values up to float rounding:
-            ``"separable"`` (the default and fastest: each oriented Gabor pair is a complex separable
-            kernel, so two thin 1-D passes per band, :func:`_separable_gabor`), ``"fft"`` (levels of side
-            >= :data:`FFT_MIN_SIDE` through one FFT, direct convolution below) or ``"direct"`` (2-D
-            convolutions). Kept selectable so that the speed benchmarks can measure each.
+            ``"fft"`` (the default: levels of side >= :data:`FFT_MIN_SIDE` through one FFT, direct
+            convolution below), ``"separable"`` (each oriented Gabor pair is a complex separable kernel:
+            two thin 1-D passes per band, :func:`_separable_gabor`) or ``"direct"`` (2-D convolutions).
+            Selectable so that ``scripts/bench_speed.py --levers`` can time each on the machine at hand.
     """
 
     name = "filterbank"
@@ -246,7 +246,7 @@ class FilterBank(FeatureExtractor):
                  norm_sigma: float = 8.0, padding: str = "reflect", orientations: int = 4,
                  lum_bands: Sequence[tuple[int, float, float]] = _LUM_BANDS,
                  opp_bands: Sequence[tuple[int, float, float]] = _OPP_BANDS, moments: bool = True,
-                 stat_scale: float = 0.55, filtering: str = "separable"):
+                 stat_scale: float = 0.55, filtering: str = "fft"):
         super().__init__()
         if filtering not in FILTERINGS:
             raise ValueError(f"filtering must be one of {FILTERINGS}, got {filtering!r}")
