@@ -7,6 +7,9 @@ size, without optimising again.
   k times the captured side gives a k times larger material. ``--size N`` without a pattern tiles the
   captured pattern (N must be a multiple of the captured side).
 * Unconditional classes (stone, metal): ``--size N`` (a multiple of the model's training resolution).
+* A refined capture (per-pixel refinement after the GAN stage, the default with several photos): the latent
+  holds the GAN stage, so edit regenerates the GAN material without the refinement; it says so on stderr and
+  in ``edit.json`` (``regenerates``).
 
 Noise for a size other than the captured one (``--noise``): the capture optimised its noise maps, so they
 are part of the captured appearance.
@@ -213,6 +216,18 @@ def edit_maps(G, lat: dict, pattern: Optional[torch.Tensor] = None, size: Option
     return x, {"ws": lat["ws"], "noise": nz, "phase": phase, "pattern": pattern}
 
 
+def refinement_notice(meta: dict) -> Optional[str]:
+    """What an edit of a refined capture regenerates (None for a capture without refinement): the latent
+    holds the GAN stage, so the per-pixel refinement (and, for an aligned output, the registration to the
+    photos) is not part of the edited material."""
+    ref = meta.get("refinement")
+    if not ref:
+        return None
+    return (f"the capture was refined per pixel after its GAN stage ({ref.get('steps')} steps, {ref.get('output')} "
+            f"output); edit regenerates the GAN material from the latent, without that refinement (the capture's "
+            f"material/ folder holds the refined maps)")
+
+
 # ------------------------------------------------------------------------------------------------
 # command
 # ------------------------------------------------------------------------------------------------
@@ -248,6 +263,9 @@ def run(args) -> int:
 
         pattern = load_pattern(args.pattern, crop="none")
         validate_pattern(cls, pattern, str(args.pattern))
+    refined = refinement_notice(meta)
+    if refined:
+        print(f"edit: {refined}", file=sys.stderr)
     x, new = edit_maps(G, lat, pattern, args.size, args.noise, args.seed)
     mat = Material.from_channels(x, height_scale=float(meta["height_scale"]), material_class=cls,
                                  meta={"source": "edit", "capture": str(lat["path"]), "noise": args.noise,
@@ -260,7 +278,7 @@ def run(args) -> int:
               "captured_size": meta.get("material_size"), "pattern": used,
               "noise": args.noise, "seed": args.seed if args.noise == "fresh" else None,
               "generator": G.source, "height_scale": float(meta["height_scale"]),
-              "light_scale": float(meta.get("light_scale", 1.0))}
+              "light_scale": float(meta.get("light_scale", 1.0)), "regenerates": refined or "the captured material"}
     with out_folder.write() as tmp:  # one swap: material, previews, latent, edit.json and the export
         record["tiled_preview"] = write_material_folder(
             mat, tmp, new["pattern"], not args.no_tiled, args.tiled_res, args.spp,

@@ -18,13 +18,13 @@ from ..checks import check_threads
 from ..classes import CLASSES
 from ..system.cpu import PRECISIONS
 from .multi import EXPOSURES
-from .options import CLASS_INIT, INITS, METHODS, RENDERERS, CaptureOptions
+from .options import CLASS_INIT, INITS, METHODS, OUTPUTS, REFINE_MULTI, RENDERERS, CaptureOptions
 from .pipeline import CaptureJob, run_capture
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
 _FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "seed", "extractor",
-              "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_weight", "precision", "camera_field",
+              "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_weight", "output", "precision", "camera_field",
               "band_weight", "threads")
 
 
@@ -88,8 +88,12 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-tiled", action="store_true", help="skip the 2x2 tiled preview render")
     p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads (2 on a 2-core machine)")
     p.add_argument("--refine", type=int, default=d.refine, metavar="STEPS",
-                   help=f"after the GAN stage, refine the maps per pixel for STEPS steps, kept near the GAN maps "
-                        f"(default {d.refine})")
+                   help=f"after the GAN stage, refine the maps per pixel for STEPS steps, coarse to fine, kept "
+                        f"near the GAN maps (default {REFINE_MULTI} with several photos, 0 with one)")
+    p.add_argument("--output", choices=OUTPUTS, default=d.output,
+                   help=f"what the refinement fits: tileable = exact periodicity (style loss on the torus), "
+                        f"aligned = maps registered to the sample in the photos, pixel for pixel (need not tile; "
+                        f"default {d.output})")
     p.add_argument("--refine-weight", type=float, default=d.refine_weight,
                    help=f"weight of the pull toward the GAN maps during --refine (default {d.refine_weight})")
     p.add_argument("--precision", choices=PRECISIONS, default=d.precision,
@@ -98,7 +102,7 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
                         f"final maps are always float32; `tilegen doctor` shows the choice)")
     p.add_argument("--camera-field", type=int, default=d.camera_field, metavar="DEGREE",
                    help=f"degree of the smooth exposure field (vignetting, flash falloff) fitted with the "
-                        f"material, 0 = none (default {d.camera_field})")
+                        f"material, 0 = none (default 2 with one photo, 0 with several)")
     p.add_argument("--band-weight", type=float, default=d.band_weight,
                    help=f"penalty on the albedo's lowest spatial frequency, i.e. light baked in as a band at the "
                         f"tile boundaries (default {d.band_weight})")

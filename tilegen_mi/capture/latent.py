@@ -10,7 +10,9 @@ Tensors (safetensors, never pickles; :func:`tilegen_mi.nets.checkpoint.save_tens
 JSON metadata (in the header under ``"tilegen"`` and in the ``latent.json`` sidecar): ``format``
 (:data:`FORMAT`), ``class``, ``conditional``, ``material_size``, ``height_scale``, ``light_scale``,
 ``generator`` (the generator's provenance ``G.source``: ``path``, ``name``, ``kimg``, ``sha256``),
-``pattern`` (the pattern file, when known), ``noise_shapes``, ``capture`` (size, steps, seed, init).
+``pattern`` (the pattern file, when known), ``noise_shapes``, ``capture`` (size, steps, seed, init),
+``refinement`` (the per-pixel refinement the capture's maps went through after this latent, or null: the
+latent regenerates the GAN stage's maps, not the refined ones).
 ``tilegen edit`` (:mod:`tilegen_mi.edit`) regenerates the material from it.
 """
 from __future__ import annotations
@@ -61,7 +63,8 @@ def save_capture_latent(path: str | os.PathLike, result, inputs: Optional[dict] 
                        result.height_scale, result.light_scale,
                        {"pattern_file": (inputs or {}).get("pattern"), "photo": (inputs or {}).get("photo"),
                         "capture": {"size": o.size, "steps": o.steps, "seed": o.seed, "init": o.init,
-                                    "renderer": o.renderer}})
+                                    "renderer": o.renderer},
+                        "refinement": result.final.get("refinement")})
 
 
 def find_latent(folder: str | os.PathLike) -> Path:

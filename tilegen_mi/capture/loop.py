@@ -24,9 +24,18 @@ field are not moved), so the loss sees every part of the material, its wrap-arou
 cannot explain image-fixed light by the material; the final pass is unshifted. One Adam (lr 0.02, 500
 steps by default) over all variables.
 
-Refinement (``refine > 0``, GAN method): the final GAN maps become per-pixel logits, optimised with the
-same loss plus ``refine_weight`` times their mean absolute difference from the GAN maps (the prior keeps
-them plausible, the photo adds detail). Per-pixel maps on the torus tile exactly by construction.
+Several photos (``views``): the loss is summed over the photos; the ``pixel`` method's is pixel-aligned per
+photo (full-resolution L1, as for one photo), and the camera field is off by default (each rectified photo's
+flash falloff is in its geometry; one image-fixed field for all photos would take up what the material should
+explain and would not carry over to another photo).
+
+Refinement (``refine > 0``, GAN method; by default :data:`~.options.REFINE_MULTI` steps with several photos):
+the final GAN maps become per-pixel logits, optimised coarse to fine (``refine_levels`` residual levels,
+:class:`~.params.CoarseToFine`) plus ``refine_weight`` times their mean absolute difference from the GAN maps
+(the prior keeps them plausible, the photos add what they see). ``output="tileable"`` (default): the capture
+loss with translations; per-pixel maps on the torus tile exactly by construction. ``output="aligned"``: the
+pixel-aligned loss of every photo, never shifted: maps registered to the sample in the photos. The result's
+``final["refinement"]`` (and run.json) records it; the latent stays the GAN stage's.
 
 Larger output: the material is ``M x M`` with ``M = k * N`` (``N`` = capture resolution; a pattern k times
 larger than the photo, or ``scale=k`` for unconditional classes). Every loss evaluation renders an
@@ -63,8 +72,8 @@ from ..system.cpu import resolve_precision
 from ..tiling import boundary_band
 from .inputs import check_inputs
 from .losses import CaptureLoss, pixel_loss
-from .options import CLASS_INIT, CaptureOptions, CaptureResult
-from .params import CameraField, GanParams, PixelParams, prepare_generator
+from .options import CLASS_INIT, REFINE_MULTI, CaptureOptions, CaptureResult
+from .params import CameraField, CoarseToFine, GanParams, PixelParams, prepare_generator
 from .stage import Objective, Stage
 
 __all__ = ["capture", "embed_neutral", "initial_height_scale", "initial_ws", "make_renderer",
@@ -229,7 +238,12 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
 
     # ---- model, renderer, loss -------------------------------------------------------------------
     init = options.init or CLASS_INIT[cls]
-    options = dataclasses.replace(options, init=init if options.method == "gan" else None)
+    several = views is not None and len(views.views) > 1
+    refine = options.refine if options.refine is not None else (REFINE_MULTI if several else 0)
+    options = dataclasses.replace(options, init=init if options.method == "gan" else None,
+                                  refine=refine if options.method == "gan" else 0,
+                                  camera_field=options.camera_field if options.camera_field is not None else
+                                  (0 if several else 2))
     if options.threads:
         torch.set_num_threads(int(options.threads))
     choice = resolve_precision(options.precision, threads=options.threads)
@@ -248,7 +262,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     extractor = get_extractor(options.extractor, weights=options.vgg_weights)
     aligned = options.method == "pixel"  # the fair baseline: pixel-aligned loss, never shifted
     if views is not None:
-        loss_fn = views.loss(extractor, options.l1_weight)
+        loss_fn = views.loss(extractor, options.l1_weight, aligned=aligned)
     else:
         loss_fn = pixel_loss(target, extractor) if aligned else CaptureLoss(target, extractor,
                                                                           l1_weight=options.l1_weight)
@@ -276,13 +290,12 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     # ---- optimisation ------------------------------------------------------------------------------
     stage.run(options.method, options.steps, params.maps, params.tensors() + scales + field.tensors(), options.lr)
     latent = params.latent()
+    refinement = None
     if options.refine:
         with torch.no_grad():
             anchor = params.maps(full=True).detach()
-        params = PixelParams.from_maps(anchor)
-        stage.run("refine", options.refine, params.maps, params.tensors() + scales + field.tensors(),
-                  options.refine_lr, offset=options.steps,
-                  extra=lambda x: {"prior": options.refine_weight * (x - anchor).abs().mean().reshape(1)})
+        params, refinement, objective = _refine(options, objective, stage, anchor, target, extractor, views,
+                                                scales + field.tensors())
     t_opt = time.perf_counter()
 
     # ---- final unshifted pass -----------------------------------------------------------------------
@@ -301,6 +314,12 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     if source is not None:
         meta["generator"] = source.get("path")
     material = mat_full.replace(meta=meta)
+    if refinement is not None:
+        with torch.no_grad():
+            refinement["mean_change"] = {k: round(float(v), 5) for k, v in zip(
+                _channel_names(cls), (x - anchor).abs().mean((0, 2, 3)))}
+        final["refinement"] = refinement
+        meta["refinement"] = refinement
     if latent is not None:
         # the generator's exact tileability; refined maps are per-pixel maps on the torus (periodic by
         # construction), this checks the GAN stage they started from
@@ -311,3 +330,39 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     return CaptureResult(material=material, render=img.detach(), target=target, pattern=pattern,
                          history=stage.history, final=final, timings=timings, options=options, latent=latent,
                          events=events, generator=source, precision=choice.to_json())
+
+
+def _channel_names(cls: str) -> list:
+    return ["albedo_r", "albedo_g", "albedo_b", "height", "roughness"] + (["metallic"] if get_class(cls).metallic
+                                                                           else [])
+
+
+def _refine(options: CaptureOptions, objective: Objective, stage: Stage, anchor: torch.Tensor, target, extractor,
+            views, variables: list):
+    """The per-pixel refinement after the GAN stage (module docstring): coarse to fine from the GAN maps
+    ``anchor``, ``refine_weight`` x mean |maps - anchor| added. ``output="tileable"``: the capture loss with
+    translations (the maps stay on the torus); ``"aligned"``: the pixel-aligned loss of every photo, never
+    shifted. Returns (the refined parametrisation, the record of the refinement for run.json, the objective
+    of the refinement)."""
+    aligned = options.output == "aligned"
+    if aligned:
+        loss_fn = views.loss(extractor, options.l1_weight, aligned=True) if views is not None else \
+            pixel_loss(target, extractor)
+        objective = dataclasses.replace(objective, loss_fn=loss_fn, band_weight=0.0)
+    stage = dataclasses.replace(stage, objective=objective, aligned=aligned or stage.aligned)
+    m = anchor.shape[-1]
+    sides = [max(1, m >> k) for k in range(options.refine_levels - 1, -1, -1)]
+    sides = [r for r in sides if m % r == 0]
+    params = CoarseToFine(anchor)
+    done = 0
+    for i, r in enumerate(sides):
+        n_steps = options.refine // len(sides) + (options.refine % len(sides) if i == len(sides) - 1 else 0)
+        params.level(r)
+        stage.run("refine", n_steps, params.maps, params.tensors() + variables, options.refine_lr,
+                  offset=options.steps + done,
+                  extra=lambda x: {"prior": options.refine_weight * (x - anchor).abs().mean().reshape(1)})
+        done += n_steps
+    record = {"steps": options.refine, "output": options.output, "levels": sides, "lr": options.refine_lr,
+              "prior_weight": options.refine_weight, "tileable": not aligned,
+              "starts_from": "the GAN stage's maps (latent.safetensors)"}
+    return params, record, objective

@@ -29,7 +29,7 @@ from ..errors import InputError
 from ..maps.color import tonemap
 from ..maps.resample import resize
 from ..shapes import check_shape
-from .losses import CaptureLoss
+from .losses import CaptureLoss, pixel_loss
 from .views import View, flash_view
 
 __all__ = ["PhotoViews", "MultiPhotoLoss", "capture_multi", "views_sheet", "photos_and_views", "EXPOSURES"]
@@ -39,11 +39,13 @@ EXPOSURES = ("free", "fixed")
 
 class MultiPhotoLoss(nn.Module):
     """One :class:`~tilegen_mi.capture.losses.CaptureLoss` per photo; ``loss(imgs)`` with ``imgs`` (V, 3, H, W)
-    returns ``total``, ``style`` and ``l1`` as (V,) tensors (the loop sums them)."""
+    returns ``total``, ``style`` and ``l1`` as (V,) tensors (the loop sums them). ``aligned``: the pixel-aligned
+    loss of the per-pixel fit (:func:`~tilegen_mi.capture.losses.pixel_loss`) per photo instead."""
 
-    def __init__(self, targets: torch.Tensor, extractor: nn.Module, l1_weight: float):
+    def __init__(self, targets: torch.Tensor, extractor: nn.Module, l1_weight: float, aligned: bool = False):
         super().__init__()
-        self.parts = nn.ModuleList([CaptureLoss(targets[v:v + 1], extractor, l1_weight=l1_weight)
+        self.parts = nn.ModuleList([pixel_loss(targets[v:v + 1], extractor) if aligned else
+                                    CaptureLoss(targets[v:v + 1], extractor, l1_weight=l1_weight)
                                     for v in range(targets.shape[0])])
 
     @property
@@ -99,8 +101,8 @@ class PhotoViews:
     def renderer(self, material, seed=None, light_scale=1.0) -> torch.Tensor:
         return self.impl(material, seed=seed, light_scale=torch.as_tensor(light_scale) * self.gains())
 
-    def loss(self, extractor: nn.Module, l1_weight: float) -> MultiPhotoLoss:
-        return MultiPhotoLoss(self.targets, extractor, l1_weight)
+    def loss(self, extractor: nn.Module, l1_weight: float, aligned: bool = False) -> MultiPhotoLoss:
+        return MultiPhotoLoss(self.targets, extractor, l1_weight, aligned)
 
     def variables(self) -> list:
         return [self.log_gain] if self.log_gain.requires_grad else []

@@ -15,11 +15,17 @@ from ..maps.material import Material
 from .losses import L1_WEIGHT
 from ..system.cpu import check_precision
 
-__all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT"]
+__all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT", "OUTPUTS",
+           "REFINE_MULTI"]
 
 METHODS = ("gan", "pixel", "pixel-style")
 INITS = ("mean", "random", "embed")
 RENDERERS = ("mitsuba", "builtin")
+#: what the refinement registers the maps to: ``tileable`` (the torus, exact periodicity) or ``aligned`` (the
+#: sample in the photos, pixel for pixel; need not tile)
+OUTPUTS = ("tileable", "aligned")
+#: refinement steps of a GAN capture from several photos when ``refine`` is not given (one photo: 0)
+REFINE_MULTI = 200
 #: Initialisation per class in the reference projector (from :data:`tilegen_mi.classes.CLASS_TABLE`).
 CLASS_INIT = {c: m.capture_init for c, m in CLASS_TABLE.items()}
 
@@ -63,14 +69,21 @@ class CaptureOptions:
             precision actually used, ``CaptureResult.precision`` the choice and its reason.
         threads: torch CPU threads for the capture (``None``: leave torch's setting).
         camera_field: degree of the camera's smooth log-gain field (vignetting, flash falloff) estimated
-            with the material (:class:`~tilegen_mi.capture.params.CameraField`; 0 = none).
+            with the material; ``None``: 2 for one photo, 0 for several (each rectified photo's flash falloff is
+            in its geometry, and one image-fixed field shared by all photos takes up what the material should
+            explain and does not carry over to another photo) (:class:`~tilegen_mi.capture.params.CameraField`; 0 = none).
         camera_field_limit: soft bound of the field's log gain (0.7: gains within 0.5-2).
         band_weight: weight of the penalty on the albedo's lowest spatial frequency (one period per tile;
             :func:`tilegen_mi.tiling.band_amplitudes`), which is what light baked into a periodic albedo
             looks like. Style-loss methods only.
-        refine: steps of the per-pixel refinement after the GAN stage (0 = none).
+        refine: steps of the per-pixel refinement after the GAN stage (0 = none; ``None``: :data:`REFINE_MULTI`
+            with several photos, 0 with one).
         refine_lr: Adam learning rate of the refinement (on the maps' logits).
         refine_weight: weight of the L1 pull of the refined maps toward the GAN maps.
+        refine_levels: coarse-to-fine levels of the refinement (sides m / 2^(L-1), ..., m/2, m; steps split
+            evenly).
+        output: ``"tileable"`` (refinement with the capture loss and translations on the torus: exact
+            periodicity) or ``"aligned"`` (pixel-aligned refinement registered to the photos, never shifted).
     """
 
     method: str = "gan"
@@ -97,12 +110,14 @@ class CaptureOptions:
     progress_every: float = 5.0
     precision: str = "auto"
     threads: Optional[int] = None
-    camera_field: int = 2
+    camera_field: Optional[int] = None
     camera_field_limit: float = 0.7
     band_weight: float = 0.1
-    refine: int = 0
+    refine: Optional[int] = None
     refine_lr: float = 0.03
     refine_weight: float = 0.1
+    refine_levels: int = 3
+    output: str = "tileable"
 
     def validate(self) -> "CaptureOptions":
         """Check every field; returns ``self``.
@@ -140,7 +155,7 @@ class CaptureOptions:
         check_precision(self.precision, "precision")
         if self.threads is not None and self.threads < 1:
             raise InputError(f"threads must be >= 1, got {self.threads}")
-        if not 0 <= self.camera_field <= 4:
+        if self.camera_field is not None and not 0 <= self.camera_field <= 4:
             raise InputError(f"camera_field must be a degree from 0 to 4, got {self.camera_field}")
         if not self.camera_field_limit > 0:
             raise InputError(f"camera_field_limit must be positive, got {self.camera_field_limit}")
@@ -148,8 +163,12 @@ class CaptureOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v}")
-        if self.refine < 0:
+        if self.refine is not None and self.refine < 0:
             raise InputError(f"refine must be >= 0 steps, got {self.refine}")
+        if not 1 <= self.refine_levels <= 6:
+            raise InputError(f"refine_levels must be from 1 to 6, got {self.refine_levels}")
+        if self.output not in OUTPUTS:
+            raise InputError(f"output must be one of {OUTPUTS}, got {self.output!r}")
         if self.refine and self.method != "gan":
             raise InputError(f"refine refines a GAN capture; method {self.method!r} is per-pixel already")
         if not self.refine_lr > 0:

@@ -14,7 +14,8 @@ import torch
 from ..classes import get_class
 from ..errors import InputError
 
-__all__ = ["prepare_generator", "GanParams", "PixelParams", "CameraField", "PRECISIONS"]
+__all__ = ["prepare_generator", "GanParams", "PixelParams", "CoarseToFine", "CameraField", "PRECISIONS",
+           "torus_upsample"]
 
 #: Precisions of the generator's forward pass during a capture (the renderer and the losses stay float32).
 PRECISIONS = ("bf16", "fp32")
@@ -107,6 +108,49 @@ class PixelParams:
 
     def maps(self, full: bool = False) -> torch.Tensor:
         return torch.sigmoid(self.logits)
+
+    def latent(self) -> None:
+        return None
+
+
+def torus_upsample(x: torch.Tensor, factor: int) -> torch.Tensor:
+    """Bilinear ``factor`` x upsampling of (B, C, r, r) maps on the torus (wrap-around neighbours), so that
+    periodic maps stay periodic."""
+    if factor == 1:
+        return x
+    up = torch.nn.functional.interpolate(torch.nn.functional.pad(x, (1, 1, 1, 1), mode="circular"),
+                                         scale_factor=factor, mode="bilinear", align_corners=False)
+    return up[..., factor:-factor, factor:-factor]
+
+
+class CoarseToFine:
+    """Per-pixel maps optimised coarse to fine (the refinement stage): sigmoid logits ``base + up(delta)``
+    with a residual ``delta`` at a coarse side r, bilinearly upsampled on the torus to the maps' side m.
+
+    :meth:`level` folds the current residual into ``base`` and starts a new zero residual at side ``r``, so a
+    refinement first moves whole regions (a few variables, each seen by many pixels of every photo) and then
+    finer detail; at ``r = m`` it is :class:`PixelParams`.
+
+    Args:
+        maps: (1, C, m, m) starting maps in [0, 1] (the GAN stage's), clamped to [eps, 1 - eps].
+    """
+
+    def __init__(self, maps: torch.Tensor, eps: float = 1e-3):
+        p = maps.detach().float().clamp(eps, 1 - eps)
+        self.base = torch.log(p / (1 - p))
+        self.m = int(p.shape[-1])
+        self.delta = torch.zeros(1, p.shape[1], self.m, self.m, requires_grad=True)
+
+    def level(self, r: int) -> None:
+        with torch.no_grad():
+            self.base = self.base + torus_upsample(self.delta, self.m // self.delta.shape[-1])
+        self.delta = torch.zeros(1, self.base.shape[1], int(r), int(r), requires_grad=True)
+
+    def tensors(self) -> list[torch.Tensor]:
+        return [self.delta]
+
+    def maps(self, full: bool = False) -> torch.Tensor:
+        return torch.sigmoid(self.base + torus_upsample(self.delta, self.m // self.delta.shape[-1]))
 
     def latent(self) -> None:
         return None
