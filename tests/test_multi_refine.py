@@ -89,3 +89,17 @@ def test_edit_of_a_refined_capture_says_it_regenerates_the_gan_material(files, t
     assert main(["edit", str(plain), "--no-tiled", "--out", str(tmp_path / "e_plain")]) == 0
     assert "refinement" not in capsys.readouterr().err
     assert json.loads((tmp_path / "e_plain" / "edit.json").read_text())["regenerates"] == "the captured material"
+
+
+@pytest.mark.parametrize("aligned", [False, True])
+def test_batched_multi_photo_loss_equals_each_photos_own_loss(photos3, aligned):
+    from tilegen_mi.capture.losses import CaptureLoss, pixel_loss
+
+    ex = get_extractor()
+    imgs = (photos3 + 0.1 * torch.rand(photos3.shape, generator=torch.Generator().manual_seed(1))).clamp(0, 1)
+    got = MultiPhotoLoss(photos3, ex, 0.1, aligned=aligned)(imgs)
+    for v in range(3):
+        t = photos3[v:v + 1]
+        own = (pixel_loss(t, ex) if aligned else CaptureLoss(t, ex, l1_weight=0.1))(imgs[v:v + 1])
+        for k in ("total", "style", "l1"):
+            assert torch.allclose(got[k][v], own[k][0], rtol=1e-4, atol=1e-7), (k, v)

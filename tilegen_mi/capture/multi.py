@@ -26,6 +26,7 @@ import torch
 import torch.nn as nn
 
 from ..errors import InputError
+from ..features import style_features
 from ..maps.color import tonemap
 from ..maps.resample import resize
 from ..shapes import check_shape
@@ -53,10 +54,18 @@ class MultiPhotoLoss(nn.Module):
         return torch.cat([p.target_grams for p in self.parts], 0)
 
     def forward(self, imgs: torch.Tensor) -> dict:
+        """All photos in one batch: one pass of the style features for the V renders (the same numbers as
+        each photo's own :class:`CaptureLoss`, in one extractor call instead of V)."""
         if imgs.shape[0] != len(self.parts):
             raise ValueError(f"expected {len(self.parts)} renders (one per photo), got {imgs.shape[0]}")
-        per = [p(imgs[v:v + 1]) for v, p in enumerate(self.parts)]
-        return {k: torch.cat([d[k] for d in per], 0) for k in per[0]}
+        p = self.parts[0]
+        if p.style_weight:
+            style = (style_features(imgs, p.extractor, p.scales) - self.target_grams).abs().mean(1)
+        else:
+            style = imgs.new_zeros(imgs.shape[0])
+        small = torch.cat([q.target_small for q in self.parts], 0)
+        l1 = (p._small(imgs) - small).abs().mean((1, 2, 3))
+        return {"total": p.style_weight * style + p.l1_weight * l1, "style": style, "l1": l1}
 
 
 class PhotoViews:
