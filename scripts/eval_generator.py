@@ -183,6 +183,27 @@ def kid(fx: torch.Tensor, fy: torch.Tensor) -> float:
     return float(sxx + syy - 2 * kxy.mean())
 
 
+def kid_robust(fx: torch.Tensor, fy: torch.Tensor, trim: float = 0.1, halves: int = 8, seed: int = 0) -> dict:
+    """How much a KID owes to a few samples, and how noisy it is at this n.
+
+    ``trimmed``: KID after dropping the ``trim`` share of ``fx`` with the largest MMD witness value
+    (``mean k(x, X) - mean k(x, Y)``: the samples farthest from ``fy``); scored the same way for the floor
+    set, a model whose full KID is far above its trimmed one owes it to outliers. ``halves_std``: standard
+    deviation of the KID over ``halves`` random half-size subsets of both sets (the sampling noise at n/2).
+    """
+    d = fx.shape[1]
+    k = lambda a, b: (a @ b.T / d + 1) ** 3
+    witness = k(fx, fx).mean(1) - k(fx, fy).mean(1)
+    keep = witness.argsort()[: max(2, int(round(fx.shape[0] * (1 - trim))))]
+    g = torch.Generator().manual_seed(seed)
+    vals = []
+    for _ in range(halves):
+        i = torch.randperm(fx.shape[0], generator=g)[: fx.shape[0] // 2]
+        j = torch.randperm(fy.shape[0], generator=g)[: fy.shape[0] // 2]
+        vals.append(kid(fx[i], fy[j]))
+    return {"trimmed": round(kid(fx[keep], fy), 5), "halves_std": round(float(torch.tensor(vals).std()), 5)}
+
+
 _EXTRACTOR = {}
 
 
@@ -292,6 +313,10 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         fr, fg, ff = standardise(fn(ref_maps, ref_hs), fn(gen, hs), fn(floor_maps, ref_hs))
         result[f"kid_{fname}"] = round(kid(fg, fr), 5)
         result[f"kid_{fname}_floor"] = round(kid(ff, fr), 5)
+        rob, rob_floor = kid_robust(fg, fr), kid_robust(ff, fr)
+        result[f"kid_{fname}_trimmed10"] = rob["trimmed"]
+        result[f"kid_{fname}_floor_trimmed10"] = rob_floor["trimmed"]
+        result[f"kid_{fname}_halves_std"] = rob["halves_std"]
     if kid_only:
         result["eval_seconds"] = round(time.time() - t0, 1)
         return result
