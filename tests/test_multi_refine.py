@@ -68,9 +68,9 @@ def test_several_photos_refine_by_default_and_record_it(photos3, output, one_thr
     ref = res.final["refinement"]
     assert ref["output"] == output and ref["levels"] == [8, 16, 32] and ref["tileable"] == (output == "tileable")
     assert res.material.meta["refinement"] == ref and max(ref["mean_change"].values()) > 0
-    default = capture_multi(photos3[:2], VIEWS[:2], "stone", generator=_tiny("stone"), size=32, steps=1,
+    default = capture_multi(photos3[:2], VIEWS[:2], "stone", generator=_tiny("stone"), size=32, steps=5,
                             renderer="builtin", progress=False, options=None, refine_levels=1)
-    assert default.options.refine > 0 and default.final["refinement"]["steps"] == default.options.refine
+    assert default.options.refine == 2 and default.final["refinement"]["steps"] == 2  # 0.4 x steps
 
 
 def test_edit_of_a_refined_capture_says_it_regenerates_the_gan_material(files, tmp_path, capsys):  # noqa: F811

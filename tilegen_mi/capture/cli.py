@@ -89,7 +89,7 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads (2 on a 2-core machine)")
     p.add_argument("--refine", type=int, default=d.refine, metavar="STEPS",
                    help=f"after the GAN stage, refine the maps per pixel for STEPS steps, coarse to fine, kept "
-                        f"near the GAN maps (default {REFINE_MULTI} with several photos, 0 with one)")
+                        f"near the GAN maps (default {REFINE_MULTI:g} x --steps with several photos, 0 with one)")
     p.add_argument("--output", choices=OUTPUTS, default=d.output,
                    help=f"what the refinement fits: tileable = exact periodicity (style loss on the torus), "
                         f"aligned = maps registered to the sample in the photos, pixel for pixel (need not tile; "

@@ -29,7 +29,8 @@ photo (full-resolution L1, as for one photo), and the camera field is off by def
 flash falloff is in its geometry; one image-fixed field for all photos would take up what the material should
 explain and would not carry over to another photo).
 
-Refinement (``refine > 0``, GAN method; by default :data:`~.options.REFINE_MULTI` steps with several photos):
+Refinement (``refine > 0``, GAN method; by default :data:`~.options.REFINE_MULTI` x ``steps`` steps with
+several photos):
 the final GAN maps become per-pixel logits, optimised coarse to fine (``refine_levels`` residual levels,
 :class:`~.params.CoarseToFine`) plus ``refine_weight`` times their mean absolute difference from the GAN maps
 (the prior keeps them plausible, the photos add what they see). ``output="tileable"`` (default): the capture
@@ -239,7 +240,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     # ---- model, renderer, loss -------------------------------------------------------------------
     init = options.init or CLASS_INIT[cls]
     several = views is not None and len(views.views) > 1
-    refine = options.refine if options.refine is not None else (REFINE_MULTI if several else 0)
+    refine = options.refine if options.refine is not None else (round(REFINE_MULTI * options.steps) if several
+                                                                 else 0)
     options = dataclasses.replace(options, init=init if options.method == "gan" else None,
                                   refine=refine if options.method == "gan" else 0,
                                   camera_field=options.camera_field if options.camera_field is not None else

@@ -24,8 +24,9 @@ RENDERERS = ("mitsuba", "builtin")
 #: what the refinement registers the maps to: ``tileable`` (the torus, exact periodicity) or ``aligned`` (the
 #: sample in the photos, pixel for pixel; need not tile)
 OUTPUTS = ("tileable", "aligned")
-#: refinement steps of a GAN capture from several photos when ``refine`` is not given (one photo: 0)
-REFINE_MULTI = 200
+#: refinement steps of a GAN capture from several photos when ``refine`` is not given, as a fraction of
+#: ``steps`` (200 for the default 500; one photo: 0)
+REFINE_MULTI = 0.4
 #: Initialisation per class in the reference projector (from :data:`tilegen_mi.classes.CLASS_TABLE`).
 CLASS_INIT = {c: m.capture_init for c, m in CLASS_TABLE.items()}
 
@@ -77,7 +78,7 @@ class CaptureOptions:
             :func:`tilegen_mi.tiling.band_amplitudes`), which is what light baked into a periodic albedo
             looks like. Style-loss methods only.
         refine: steps of the per-pixel refinement after the GAN stage (0 = none; ``None``: :data:`REFINE_MULTI`
-            with several photos, 0 with one).
+            x ``steps`` with several photos, 0 with one).
         refine_lr: Adam learning rate of the refinement (on the maps' logits).
         refine_weight: weight of the L1 pull of the refined maps toward the GAN maps.
         refine_levels: coarse-to-fine levels of the refinement (sides m / 2^(L-1), ..., m/2, m; steps split
