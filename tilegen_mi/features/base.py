@@ -17,7 +17,7 @@ from ..shapes import check_shape
 
 from ..maps.resample import resize
 
-__all__ = ["DEFAULT_SCALES", "FeatureExtractor", "gram_matrices", "pyramid", "style_features", "style_distance",
+__all__ = ["DEFAULT_SCALES", "FeatureExtractor", "gram_matrices", "pyramid", "pyramid_depth", "style_features", "style_distance",
            "style_distance_to"]
 
 #: Image rescales at which Gram matrices are computed (the reference uses x1, x1/2, x1/4).
@@ -101,13 +101,21 @@ def gram_matrices(feats: Iterable[torch.Tensor]) -> list[torch.Tensor]:
     return out
 
 
+def pyramid_depth(side: int, levels: int, min_side: int) -> int:
+    """How many levels :func:`pyramid` yields for an image whose smaller side is ``side``: at most ``levels``,
+    stopping before pooling an image whose smaller side is below ``min_side``."""
+    n = 1
+    while n < levels and side >= min_side:
+        side //= 2
+        n += 1
+    return n
+
+
 def pyramid(x: torch.Tensor, levels: int, min_side: int) -> Iterator[torch.Tensor]:
-    """``x`` and up to ``levels - 1`` successive 2x2 average-pooled copies of it; stops before pooling an
-    image whose smaller side is below ``min_side``."""
-    for lev in range(levels):
+    """``x`` and up to ``levels - 1`` successive 2x2 average-pooled copies of it (:func:`pyramid_depth`
+    of them in all)."""
+    for lev in range(pyramid_depth(min(x.shape[-2:]), levels, min_side)):
         if lev:
-            if min(x.shape[-2:]) < min_side:
-                return
             x = F.avg_pool2d(x, 2)
         yield x
 

@@ -10,7 +10,7 @@ import torch.nn.functional as F
 
 from ..periodic import pad2d
 from ..shapes import check_shape
-from .base import FeatureExtractor, pyramid
+from .base import FeatureExtractor, gram_matrices, pyramid, pyramid_depth
 
 __all__ = ["FILTERINGS", "FilterBank"]
 
@@ -241,6 +241,8 @@ class FilterBank(FeatureExtractor):
     """
 
     name = "filterbank"
+    #: The pyramid stops before pooling a level whose smaller side is below this.
+    MIN_SIDE = 12
 
     def __init__(self, levels: int = 4, texture_weight: float = 3.0, colour_weight: float = 3.0,
                  norm_sigma: float = 8.0, padding: str = "reflect", orientations: int = 4,
@@ -298,7 +300,7 @@ class FilterBank(FeatureExtractor):
 
     def _features(self, xn):
         x = (xn * self.std + self.mean).clamp(0.0, 1.0)  # the bank works on display values
-        return [self._level_features(x) for x in pyramid(x, self.levels, min_side=12)]
+        return [self._level_features(x) for x in pyramid(x, self.levels, self.MIN_SIDE)]
 
     def _level_features(self, x: torch.Tensor) -> torch.Tensor:
         """The (B, C, H, W) feature channels of one pyramid level ``x`` (display values in [0, 1])."""
@@ -346,7 +348,7 @@ class FilterBank(FeatureExtractor):
         """(B, C^2 + 2C): the weighted Gram entries, channel means and standard deviations of one level."""
         b, c, h, wd = f.shape
         m = f.reshape(b, c, h * wd)
-        g = torch.bmm(m, m.transpose(1, 2)) / (h * wd)
+        g = gram_matrices([f])[0]
         mu = m.mean(2)
         sd = torch.sqrt((m - mu.unsqueeze(2)).pow(2).mean(2) + 1e-8)
         sw = _STAT_WEIGHTS
@@ -368,15 +370,8 @@ class FilterBank(FeatureExtractor):
         if (not self.moments or any(k < 0 or 2.0 ** -k != s for k, s in zip(ks, scales))
                 or h % 2 ** max(ks) or w % 2 ** max(ks)):
             return super().style_statistics(img, scales)
-        order = []  # (rescale, level) -> shared level k + level, in the general path's order
-        for k in ks:
-            side = min(h, w) >> k
-            for lev in range(self.levels):  # the pyramid's stopping rule on the rescaled sizes
-                if lev:
-                    if side < 12:
-                        break
-                    side //= 2
-                order.append(k + lev)
+        # (rescale, level) -> shared level k + level, in the general path's order
+        order = [k + lev for k in ks for lev in range(pyramid_depth(min(h, w) >> k, self.levels, self.MIN_SIDE))]
         x = img.to(self.mean.dtype).clamp(0.0, 1.0)
         stats = {}
         for lev in range(max(order) + 1):
