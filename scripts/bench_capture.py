@@ -44,6 +44,7 @@ from pathlib import Path
 
 import torch
 
+from tilegen_mi.capture.options import COARSE
 from tilegen_mi.checks import parse_seeds
 
 from tilegen_mi.progress import progress
@@ -228,7 +229,8 @@ def run_bench(args) -> dict:
             if method == "gan" and cls not in gens:
                 gens[cls] = load_model(cls, args.generator_dir)[0]
             opts = CaptureOptions(steps=args.steps, size=n, renderer=args.renderer, seed=seed, progress=False,
-                                  refine=args.refine if label == "gan-refine" else 0, spp=args.spp, **over)
+                                  refine=args.refine if label == "gan-refine" else 0, spp=args.spp,
+                                  coarse=args.coarse, **over)
             t0 = time.perf_counter()
             G = gens[cls] if method == "gan" else None
             res = capture(tgt.photo, cls, pattern=tgt.pattern if method == "gan" else None, generator=G,
@@ -254,7 +256,7 @@ def run_bench(args) -> dict:
     shutil.rmtree(scene_dir, ignore_errors=True)
     return {"settings": {"classes": classes, "seeds": seeds, "methods": methods, "lights": lights,
                          "novel_lights": novel, "size": n, "steps": args.steps, "refine": args.refine,
-                         "renderer": args.renderer, "generators": gen_info, "threads": torch.get_num_threads()},
+                         "renderer": args.renderer, "spp": args.spp, "coarse": args.coarse, "generators": gen_info, "threads": torch.get_num_threads()},
             "summary": summary, "targets": {m: targets(summary, m) for m in ("gan", "gan-refine") if m in methods},
             "default": default, "rows": rows}
 
@@ -284,6 +286,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="900000-900003", help="held-out procedural seeds (default 4 per class)")
     ap.add_argument("--renderer", default="mitsuba", choices=("mitsuba", "builtin"))
     ap.add_argument("--spp", type=int, default=4, help="Mitsuba samples per pixel in the loop (default 4, the capture default)")
+    ap.add_argument("--coarse", type=float, default=COARSE,
+                    help=f"fraction of the steps at half resolution (default {COARSE}, the capture default)")
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or <class>/G_ema.safetensors "
                                                           "(default: the shipped weights)")
     ap.add_argument("--out", default=None, help="also write every capture folder here")

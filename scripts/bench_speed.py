@@ -19,7 +19,8 @@ other, so the rows share the machine's load (quote them as ratios):
 built-in renderer and with the per-pixel method), all in one process with the package's OpenMP wait policy
 (passive); then ``before`` and ``after`` in a second process with OpenMP's default (spinning) wait. Two
 rounds in opposite orders; each row keeps the faster median, so a burst of load on the machine costs one
-round, not the row. ``--curve`` adds today's step at 128², 256² and 512² and, with ``--photos``, the
+round, not the row. The coarse-to-fine schedule's row runs each render size's steps and weights their
+medians by the schedule (half at N/2, half at N). ``--curve`` adds today's step at 128², 256² and 512² and, with ``--photos``, the
 multi-photo step with 1 / 3 / 8 photos at 128².
 
 Usage::
@@ -54,7 +55,7 @@ def capture_seconds(size: int, precision: str, steps: int, warmup: int, renderer
     tgt = photo_like_target("tile", 5, res=size)
     times = []
     opts = CaptureOptions(steps=warmup + steps, size=size, renderer=renderer, precision=precision, progress=False,
-                          threads=threads)
+                          threads=threads, coarse=0.0)  # every step at ``size`` (the schedule: --levers)
     capture(tgt.photo, "tile", pattern=tgt.pattern, generator=G, options=opts,
             callback=lambda step, rec: times.append(rec["seconds"]))
     return statistics.median(times[warmup:])
@@ -83,8 +84,8 @@ def train_img_s(precision: str, iters: int, threads: int) -> float:
 #: with one setting changed. The OpenMP wait policy is read when torch loads: :func:`run_levers` times it in a
 #: second process.
 BEFORE = {"encoder_once": False, "shared_pyramid": False, "filtering": "fft", "spp": 4, "threads": 2,
-          "channels_last": False, "renderer": "mitsuba", "method": "gan"}
-AFTER = {**BEFORE, "encoder_once": True, "shared_pyramid": True, "filtering": None, "spp": None}
+          "channels_last": False, "renderer": "mitsuba", "method": "gan", "coarse": 0.0}
+AFTER = {**BEFORE, "encoder_once": True, "shared_pyramid": True, "filtering": None, "spp": None, "coarse": None}
 LEVERS = {
     "before": {},
     "+ pattern encoder once per capture": {"encoder_once": True},
@@ -95,6 +96,7 @@ LEVERS = {
     "+ Mitsuba 1 spp": {"spp": 1},
     "+ 1 thread": {"threads": 1},
     "+ channels-last generator": {"channels_last": True},
+    "+ coarse to fine (half the steps at N/2)": {"coarse": 0.5},
 }
 #: Today's defaults with another renderer or method (for the comparison rows).
 VARIANTS = {"after": {}, "after, built-in renderer": {"renderer": "builtin"},
@@ -128,7 +130,11 @@ def lever_settings(cfg: dict):
 
 
 def lever_step(cfg: dict, size: int, steps: int, warmup: int, models: dict, targets: dict) -> dict:
-    """Seconds per step of a tile capture under the lever settings ``cfg`` (median after ``warmup``)."""
+    """Seconds per step of a tile capture under the lever settings ``cfg`` (median after ``warmup``).
+
+    With a coarse-to-fine schedule (``cfg["coarse"]`` c > 0, or the default where it is None) the capture runs
+    ``warmup + steps`` steps at each render size, and a step of the whole schedule is
+    ``c x median(coarse steps) + (1 - c) x median(full steps)``, each median after its own ``warmup``."""
     import torch
 
     from tilegen_mi.capture import CaptureOptions, capture
@@ -143,20 +149,25 @@ def lever_step(cfg: dict, size: int, steps: int, warmup: int, models: dict, targ
     if size not in targets:
         targets[size] = photo_like_target("tile", 5, res=size)
     tgt, gan = targets[size], cfg["method"] == "gan"
-    times, cpu = [], [time.process_time()]
+    times, last = {}, [time.process_time()]
 
     def record(step, rec):  # wall seconds of the step, and this process's CPU seconds (all its threads)
-        times.append(rec["seconds"])
-        cpu.append(time.process_time())
+        now = time.process_time()
+        times.setdefault(rec["render_size"], []).append((rec["seconds"], now - last[0]))
+        last[0] = now
 
+    c = CaptureOptions.coarse if cfg["coarse"] is None else cfg["coarse"]
     extra = {"spp": cfg["spp"]} if cfg["spp"] else {}
-    opts = CaptureOptions(method=cfg["method"], steps=warmup + steps, size=size, precision="fp32", progress=False,
-                          threads=cfg["threads"], renderer=cfg["renderer"], **extra)
+    n = warmup + steps
+    opts = CaptureOptions(method=cfg["method"], steps=2 * n if c else n, coarse=0.5 if c else 0.0, size=size,
+                          precision="fp32", progress=False, threads=cfg["threads"], renderer=cfg["renderer"], **extra)
     with lever_settings(cfg):
         res = capture(tgt.photo, "tile", pattern=tgt.pattern if gan else None, generator=models[key] if gan else None,
                       options=opts, callback=record)
-    med = statistics.median(times[warmup:])
-    cpu_med = statistics.median(b - a for a, b in zip(cpu[warmup:-1], cpu[warmup + 1:]))
+    # each render size's median after its warm-up, weighted by its share of the schedule
+    share = {size // 2: c, size: 1.0 - c} if len(times) > 1 else {r: 1.0 for r in times}
+    med = sum(share[r] * statistics.median(w for w, _ in v[warmup:]) for r, v in times.items())
+    cpu_med = sum(share[r] * statistics.median(u for _, u in v[warmup:]) for r, v in times.items())
     fixed = res.timings["setup"] + res.timings["init"] + res.timings["first_step"] + res.timings["final"]
     return {"s_per_step": round(med, 4), "cpu_s_per_step": round(cpu_med, 4),
             "projected_500_steps_s": round(fixed + 499 * med, 1)}

@@ -398,3 +398,81 @@ def test_loss_plot_of_the_fair_baseline_without_style_term(tmp_path):
     im = np.asarray(Image.open(plot_losses(hist, tmp_path / "loss.png")).convert("RGB"))
     # curves are drawn (the all-zero style term is left out instead of emptying the plot)
     assert int((im != 255).any(-1).sum()) > 2000
+
+
+def _smooth_material(n: int):
+    """A material that varies slowly across an n x n tile (one period of low-order sinusoids)."""
+    from tilegen_mi.maps.material import Material
+
+    t = torch.arange(n) * (2 * math.pi / n)
+    yy, xx = torch.meshgrid(t, t, indexing="ij")
+    wave = (0.5 + 0.25 * torch.sin(xx) * torch.cos(2 * yy))[None, None]
+    return Material(albedo=torch.cat([wave, 0.6 * wave, 0.3 + 0 * wave], 1), height=wave,
+                    roughness=0.3 + 0.4 * wave, height_scale=4.0, material_class="stone")
+
+
+def test_coarse_objective_renders_what_the_full_objective_renders_downsampled(stone_target):
+    """The coarse steps' render is the full render at half resolution: the maps are 2x2-averaged and the
+    height's per-pixel intensity halved, so a smooth relief keeps its slopes (without the halving the normals
+    would be twice as steep)."""
+    import dataclasses
+
+    import torch.nn.functional as F
+
+    from tilegen_mi.capture.params import CameraField
+    from tilegen_mi.capture.stage import Objective
+    from tilegen_mi.render import get_renderer
+
+    n = 64
+    mat = _smooth_material(n)
+    x = mat.stack_channels()
+    log_h = torch.tensor(math.log(mat.height_scale))
+    r = get_renderer("builtin")
+    loss = lambda img: {"total": img.mean((1, 2, 3))}  # noqa: E731
+    full = Objective("stone", n, r, loss, CameraField(n, 0), log_h, torch.tensor(0.0))
+    coarse = Objective("stone", n // 2, r, loss, CameraField(n // 2, 0), log_h, torch.tensor(0.0), pool=2)
+    _, img_full = full(x, 0, 5, 7)
+    _, img_coarse = coarse(x, 0, 5, 7)
+    assert img_coarse.shape[-1] == n // 2
+    want = F.avg_pool2d(img_full, 2)
+    assert float((img_coarse - want).abs().mean() / want.abs().mean()) < 0.02
+    steep = dataclasses.replace(full, log_h=log_h + math.log(2.0))  # what an unhalved intensity would give
+    _, img_steep = steep(x, 0, 5, 7)
+    assert float((F.avg_pool2d(img_steep, 2) - want).abs().mean()) > 3 * float((img_coarse - want).abs().mean())
+
+
+def test_camera_field_resized_shares_its_coefficients():
+    from tilegen_mi.capture.params import CameraField
+
+    f = CameraField(32, 2)
+    g = f.resized(16)
+    with torch.no_grad():
+        f.coef[0] = 0.2
+        a, b = f(), g()
+    assert g.coef is f.coef and b.shape[-1] == 16 and float(b.max()) > 1.0
+    assert float(b[0, 0, 0, 0]) == pytest.approx(float(a[0, 0, 0, 0]), rel=1e-6)  # the same corners
+    assert float(b[0, 0, -1, -1]) == pytest.approx(float(a[0, 0, -1, -1]), rel=1e-6)
+
+
+def test_coarse_to_fine_schedule(tile_G, tile_target, stone_target):
+    kw = dict(pattern=tile_target.pattern, generator=tile_G, steps=6, size=SIZE, renderer="builtin",
+              progress=False, seed=3)
+    res = opt.capture(tile_target.photo, "tile", coarse=0.5, **kw)
+    assert [h["render_size"] for h in res.history] == [SIZE // 2] * 3 + [SIZE] * 3
+    assert [h["step"] for h in res.history] == list(range(6)) and {h["stage"] for h in res.history} == {"gan"}
+    assert res.final["coarse"] == {"steps": 3, "render_size": SIZE // 2}
+    assert res.material.size == (SIZE, SIZE) and res.render.shape[-1] == SIZE
+    assert res.final["periodicity_error"] < 1e-5
+    off = opt.capture(tile_target.photo, "tile", coarse=0, **kw)
+    assert [h["render_size"] for h in off.history] == [SIZE] * 6 and off.final["coarse"]["steps"] == 0
+    # the pixel-aligned baseline and a renderer object passed in are never coarse
+    px = opt.capture(stone_target.photo, "stone", method="pixel", steps=4, size=SIZE, renderer="builtin",
+                     progress=False, coarse=0.5)
+    assert {h["render_size"] for h in px.history} == {SIZE} and px.final["coarse"]["steps"] == 0
+    from tilegen_mi.render import get_renderer
+
+    obj = opt.capture(tile_target.photo, "tile", coarse=0.5, **{**kw, "renderer": get_renderer("builtin")})
+    assert {h["render_size"] for h in obj.history} == {SIZE}
+    for bad in (1.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="coarse"):
+            opt.capture(tile_target.photo, "tile", coarse=bad, **kw)

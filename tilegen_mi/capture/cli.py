@@ -23,7 +23,7 @@ from .pipeline import CaptureJob, run_capture
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
-_FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "seed", "extractor",
+_FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed", "extractor",
               "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_weight", "output", "precision", "camera_field",
               "band_weight", "threads")
 
@@ -69,6 +69,9 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--exposure", choices=EXPOSURES, default="free",
                    help="multi-photo: optimise a per-photo exposure gain (free) or not (default free)")
     p.add_argument("--spp", type=int, default=d.spp, help=f"Mitsuba samples per pixel in the loop (default {d.spp})")
+    p.add_argument("--coarse", type=float, default=d.coarse, metavar="FRACTION",
+                   help=f"coarse to fine: this fraction of the steps renders at half resolution first (one "
+                        f"photo, style loss; 0 = every step at full resolution; default {d.coarse})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"random seed (default {d.seed})")
     p.add_argument("--generator", default=None,
                    help="generator file or run folder (default: the shipped model of --class)")

@@ -24,6 +24,11 @@ field are not moved), so the loss sees every part of the material, its wrap-arou
 cannot explain image-fixed light by the material; the final pass is unshifted. One Adam (lr 0.02, 500
 steps by default) over all variables.
 
+Coarse to fine (``coarse``, one photo, style-loss methods): the first ``coarse`` x ``steps`` steps render
+the 2x2-averaged maps at N/2 against the photo at N/2 (render, style features and L1 at a quarter of the
+pixels; the generator still draws the full maps); the rest and the final pass are at N, with the same
+variables and the same Adam.
+
 Several photos (``views``): the loss is summed over the photos; the ``pixel`` method's is pixel-aligned per
 photo (full-resolution L1, as for one photo), and the camera field is off by default (each rectified photo's
 flash falloff is in its geometry; one image-fixed field for all photos would take up what the material should
@@ -257,6 +262,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         G = load_model(cls)[0] if generator is None else generator
         _check_generator(G, cls, cls in CONDITIONAL_CLASSES)
     source = getattr(G, "source", None)
+    own_renderer = renderer is None and views is None  # a renderer this capture makes (so also at N/2)
     if views is not None:
         renderer = views.renderer
     if renderer is None:
@@ -288,9 +294,11 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     band_weight = 0.0 if aligned else options.band_weight
     objective = Objective(cls, n, renderer, loss_fn, field, log_h, log_l, band_weight)
     stage = Stage(objective, options, m, aligned=aligned, events=events, callback=callback)
+    coarse = _coarse_schedule(options, objective, target, extractor, own_renderer)
 
     # ---- optimisation ------------------------------------------------------------------------------
-    stage.run(options.method, options.steps, params.maps, params.tensors() + scales + field.tensors(), options.lr)
+    stage.run(options.method, options.steps, params.maps, params.tensors() + scales + field.tensors(), options.lr,
+              coarse=coarse)
     latent = params.latent()
     refinement = None
     if options.refine:
@@ -309,6 +317,7 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         final["style_distance"] = float(style_distance_to(tonemap(img), loss_fn.target_grams, extractor).sum())
     if not math.isfinite(final["total"]):
         raise CaptureDiverged("capture produced a non-finite final render; try a smaller --lr")
+    final["coarse"] = {"steps": coarse[0] if coarse else 0, "render_size": coarse[1].n if coarse else n}
     final["camera_field"] = field.record()
     final["boundary_band"] = boundary_band(x[:, :3])
     meta = {"source": "capture", "method": options.method, "init": options.init, "light_scale": float(log_l.detach().exp()),
@@ -332,6 +341,23 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     return CaptureResult(material=material, render=img.detach(), target=target, pattern=pattern,
                          history=stage.history, final=final, timings=timings, options=options, latent=latent,
                          events=events, generator=source, precision=choice.to_json())
+
+
+def _coarse_schedule(options: CaptureOptions, objective: Objective, target: torch.Tensor, extractor,
+                     own_renderer: bool) -> Optional[tuple[int, Objective]]:
+    """``(k, objective at N/2)`` for the first ``k = round(coarse x steps)`` steps of a one-photo style-loss
+    capture (``CaptureOptions.coarse``), or None where the schedule does not apply: the pixel-aligned
+    baseline, several photos or a renderer passed in (``own_renderer`` False), N not divisible by 4, or
+    ``coarse`` 0. The coarse objective renders the 2x2-averaged maps at N/2 with its own renderer and camera
+    field sample (the field's coefficients shared) and scores them against the photo resized to N/2."""
+    n = objective.n
+    k = round(options.coarse * options.steps)
+    if not k or not own_renderer or options.method == "pixel" or n % 4:
+        return None
+    half = n // 2
+    loss = CaptureLoss(resize(target, half, "area"), extractor, l1_weight=options.l1_weight)
+    return k, dataclasses.replace(objective, n=half, renderer=make_renderer(options, half), loss_fn=loss,
+                                  field=objective.field.resized(half), pool=2)
 
 
 def _channel_names(cls: str) -> list:

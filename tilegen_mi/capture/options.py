@@ -16,7 +16,7 @@ from .losses import L1_WEIGHT
 from ..system.cpu import check_precision
 
 __all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT", "OUTPUTS",
-           "REFINE_MULTI"]
+           "REFINE_MULTI", "COARSE"]
 
 METHODS = ("gan", "pixel", "pixel-style")
 INITS = ("mean", "random", "embed")
@@ -27,6 +27,9 @@ OUTPUTS = ("tileable", "aligned")
 #: refinement steps of a GAN capture from several photos when ``refine`` is not given, as a fraction of
 #: ``steps`` (200 for the default 500; one photo: 0)
 REFINE_MULTI = 0.4
+#: fraction of the steps of a one-photo capture rendered at half resolution first (the coarse-to-fine
+#: schedule, see ``CaptureOptions.coarse``)
+COARSE = 0.5
 #: Initialisation per class in the reference projector (from :data:`tilegen_mi.classes.CLASS_TABLE`).
 CLASS_INIT = {c: m.capture_init for c, m in CLASS_TABLE.items()}
 
@@ -48,6 +51,14 @@ class CaptureOptions:
         renderer: ``"mitsuba"`` (default) or ``"builtin"``; ignored when a renderer object is passed.
         scene: Mitsuba scene XML (``None`` = the flash scene).
         spp: Mitsuba samples per pixel.
+        coarse: the coarse-to-fine schedule of a one-photo capture: this fraction of the steps (0.5: the
+            first 250 of the default 500) renders the material at half resolution, the maps 2x2-averaged
+            (the height's per-pixel intensity halved, so slopes keep their size), with the photo, the camera
+            field and the loss at N/2; the remaining steps and the final pass are at N. The variables and
+            the Adam state carry over. 0 = every step at N. Applies to the style-loss methods (``gan``,
+            ``pixel-style``) with one photo, N divisible by 4 and a renderer the capture makes itself
+            (``renderer`` a name, not an object); otherwise every step is at N. ``CaptureResult.final``
+            records the steps taken at N/2 (``coarse``).
         integrator: Mitsuba integrator.
         seed: seeds initial latent/noise, translations and render noise.
         extractor: style-feature extractor name (see :func:`tilegen_mi.features.get_extractor`).
@@ -96,6 +107,7 @@ class CaptureOptions:
     renderer: str = "mitsuba"
     scene: Optional[str] = None
     spp: int = 4
+    coarse: float = COARSE
     integrator: str = "direct"
     seed: int = 0
     extractor: str = "default"
@@ -135,6 +147,9 @@ class CaptureOptions:
         if not (isinstance(self.spp, int) and 1 <= self.spp <= 65536):
             raise InputError(f"spp (--spp) must be a whole number of samples per pixel from 1 to 65536, got "
                              f"{self.spp!r}")
+        if not (isinstance(self.coarse, (int, float)) and 0.0 <= self.coarse < 1.0):
+            raise InputError(f"coarse (--coarse) must be a fraction of the steps from 0 (off) to below 1, got "
+                             f"{self.coarse!r}")
         if not self.lr > 0:
             raise InputError(f"lr must be positive, got {self.lr}")
         if self.size < 16:

@@ -191,6 +191,13 @@ class CameraField:
     def tensors(self) -> list[torch.Tensor]:
         return [self.coef] if self.terms else []
 
+    def resized(self, res: int) -> "CameraField":
+        """The same field sampled at side ``res`` (its coefficients shared, not copied: optimising either
+        moves both)."""
+        other = CameraField(res, self.degree, self.limit)
+        other.coef = self.coef
+        return other
+
     def __call__(self) -> torch.Tensor:
         """(1, 1, N, N) gain (1 everywhere for degree 0)."""
         if not self.terms:

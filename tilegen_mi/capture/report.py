@@ -65,7 +65,8 @@ def plot_losses(history: Sequence[dict], path: str | os.PathLike, width: int = 7
     """Draw the loss curves of a capture as a PNG (log-scale y axis), atomically.
 
     Unshifted steps are drawn as solid lines; the total loss of all steps (shifted ones included) as a
-    light grey line behind them.
+    light grey line behind them. A vertical line marks where the render size changes (the coarse-to-fine
+    schedule), since the losses on either side are of different image sizes.
 
     Args:
         history: per-step records with the keys named in ``series`` and ``shifted``.
@@ -114,6 +115,12 @@ def plot_losses(history: Sequence[dict], path: str | os.PathLike, width: int = 7
             d.text((x - 8, top + ph + 6), f"{int(t)}", fill=(80, 80, 80), font=font)
             t += step
         d.text((left + pw // 2 - 12, height - 16), "step", fill=(60, 60, 60), font=font)
+        for a, b in zip(recs, recs[1:]):  # the coarse-to-fine switch: the loss is of another image size
+            if a.get("render_size") != b.get("render_size"):
+                x, _ = xy(b["step"], lo)
+                d.line([x, top, x, top + ph], fill=(120, 120, 120), width=1)
+                d.text((x + 4, top + ph - 16), f"render {a.get('render_size')} -> {b.get('render_size')} px",
+                       fill=(80, 80, 80), font=font)
         pts = [xy(r["step"], r["total"]) for r in recs]
         if len(pts) > 1:
             d.line(pts, fill=(200, 200, 200), width=1)

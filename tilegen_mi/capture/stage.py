@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
 
 import torch
+import torch.nn.functional as F
 
 from ..errors import CaptureDiverged
 from ..maps.color import tonemap
@@ -42,7 +43,9 @@ def _finite(tensors) -> bool:
 class Objective:
     """Losses of (1, C, M, M) map channels ``x``: ``objective(x, seed, dy, dx) -> (losses, linear image)``.
 
-    The maps are rolled by (dy, dx), the ``n x n`` window is rendered with ``light_scale = exp(log_l)`` and
+    The maps are rolled by (dy, dx), averaged over ``pool`` x ``pool`` cells when ``pool`` > 1 (the coarse
+    steps: the height's per-pixel intensity divided by ``pool``, so that slopes keep their size), the
+    ``n x n`` window is rendered with ``light_scale = exp(log_l)`` and
     multiplied by the camera field, and ``loss_fn`` scores the tonemapped image; ``band_weight`` times the
     albedo's lowest-frequency amplitude is added (0 for pixel-aligned losses).
     """
@@ -55,11 +58,15 @@ class Objective:
     log_h: torch.Tensor
     log_l: torch.Tensor
     band_weight: float = 0.0
+    pool: int = 1
 
     def __call__(self, x: torch.Tensor, seed: int, dy: int = 0, dx: int = 0) -> tuple[dict, torch.Tensor]:
         mat = Material.from_channels(x, height_scale=self.log_h.exp(), material_class=self.cls)
         if dy or dx:
             mat = mat.roll(dy, dx)
+        if self.pool > 1:
+            k = self.pool
+            mat = mat.map_tensors(lambda t: F.avg_pool2d(t, k)).replace(height_scale=mat.height_scale / k)
         img = self.renderer(window(mat, self.n), seed=seed, light_scale=self.log_l.exp()) * self.field()
         losses = self.loss_fn(tonemap(img))
         if self.band_weight:
@@ -99,15 +106,18 @@ class Stage:
         return int(self.options.seed) * 100003 + step
 
     def run(self, name: str, steps: int, maps_fn: Callable[[], torch.Tensor], variables: list, lr: float,
-            extra: Callable[[torch.Tensor], dict] | None = None, offset: int = 0) -> None:
-        """``steps`` Adam steps of ``variables`` (maps from ``maps_fn()``); ``extra(x)`` adds loss terms."""
-        options, obj = self.options, self.objective
+            extra: Callable[[torch.Tensor], dict] | None = None, offset: int = 0,
+            coarse: tuple[int, Objective] | None = None) -> None:
+        """``steps`` Adam steps of ``variables`` (maps from ``maps_fn()``); ``extra(x)`` adds loss terms;
+        ``coarse = (k, objective)``: the first ``k`` steps score with that objective (one Adam throughout)."""
+        options = self.options
         opt = torch.optim.Adam(variables, lr=lr, betas=(0.9, 0.999))
         rollbacks = 0
-        ticker = Progress(f"capture {obj.cls} ({name})", steps, options)
+        ticker = Progress(f"capture {self.objective.cls} ({name})", steps, options)
         for i in range(steps):
             step = offset + i
             t0 = time.perf_counter()
+            obj = coarse[1] if coarse is not None and i < coarse[0] else self.objective
             shifted = bool(options.shift and not self.aligned)
             dy = dx = 0
             if shifted:
@@ -143,7 +153,8 @@ class Stage:
                         f"capture diverged: NaN/Inf at step {step} after {options.max_rollbacks} roll-backs "
                         f"(lr halved each time, now {lr:g}). Try a smaller --lr, another --init or --seed, or "
                         f"check the photo and scene.")
-            rec = {"step": step, "stage": name, **{k: float(v.detach().sum()) for k, v in losses.items()},
+            rec = {"step": step, "stage": name, "render_size": obj.n,
+                   **{k: float(v.detach().sum()) for k, v in losses.items()},
                    "shifted": shifted, "height_scale": float(obj.log_h.detach().exp()),
                    "light_scale": float(obj.log_l.detach().exp()), "lr": lr, "ok": ok,
                    "seconds": time.perf_counter() - t0}
