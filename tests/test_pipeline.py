@@ -219,6 +219,26 @@ def test_export_leaves_no_temporary_folder_when_interrupted(with_material, tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["exp"], os.listdir(tmp_path)
 
 
+@pytest.mark.parametrize("sig, code, word", [("SIGTERM", 143, "terminated (SIGTERM)"), ("SIGINT", 130, "interrupted")])
+def test_a_signal_while_the_commands_import_is_one_line(monkeypatch, capsys, sig, code, word):
+    """A real signal that arrives while the parser still imports the commands (seconds on a busy machine):
+    one line and the signal's exit status, not a silent kill or a traceback."""
+    import signal
+    import time
+
+    from tilegen_mi import cli
+
+    def slow_imports():
+        os.kill(os.getpid(), getattr(signal, sig))
+        time.sleep(5)  # the handler interrupts this
+
+    monkeypatch.setattr(cli, "build_parser", slow_imports)
+    before = signal.getsignal(signal.SIGTERM)
+    assert cli.main(["capture"]) == code
+    assert capsys.readouterr().err.strip() == f"tilegen: {word}"
+    assert signal.getsignal(signal.SIGTERM) == before  # the handler is removed again
+
+
 @pytest.mark.parametrize("command", ["generate", "dataset", "validate", "export"])
 @pytest.mark.parametrize("sig", ["SIGTERM", pytest.param("SIGINT", marks=pytest.mark.slow)])
 def test_a_signal_ends_a_command_with_one_line_and_its_previous_output(with_material, tmp_path, command, sig):

@@ -60,9 +60,24 @@ def _missing_package(e: BaseException) -> str | None:
 def main(argv=None) -> int:
     """Parse and dispatch. A :class:`~tilegen_mi.errors.TilegenError` (a user error: bad input, option or
     output path) prints one line ``tilegen CMD: error: MESSAGE`` and exits with its ``exit_code`` (2); Ctrl-C
-    exits with 130. Any other exception is a bug and keeps its traceback."""
-    try:  # building the parser imports every command (torch, ...): an early Ctrl-C is one line too
+    exits with 130, SIGTERM with 143, from the first line on (also while the commands are still being
+    imported). Any other exception is a bug and keeps its traceback."""
+    previous = _terminate_like_ctrl_c()
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv) -> int:
+    try:  # building the parser imports every command (torch, ...): an early signal is one line too
         p = build_parser()
+    except Terminated:
+        print("tilegen: terminated (SIGTERM)", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("tilegen: interrupted", file=sys.stderr)
         return 130
@@ -81,7 +96,6 @@ def main(argv=None) -> int:
     from .errors import TilegenError
 
     _one_line_warnings(args.command)
-    previous = _terminate_like_ctrl_c()
     try:
         mod = importlib.import_module(args._module)
         return int(mod.run(args) or 0)
@@ -95,11 +109,6 @@ def main(argv=None) -> int:
     except TilegenError as e:
         print(f"tilegen {args.command}: error: {one_line(e)}", file=sys.stderr)
         return int(getattr(e, "exit_code", 2))
-    finally:
-        if previous is not None:
-            import signal
-
-            signal.signal(signal.SIGTERM, previous)
 
 
 class Terminated(KeyboardInterrupt):
