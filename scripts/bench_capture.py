@@ -44,7 +44,7 @@ from pathlib import Path
 
 import torch
 
-from tilegen_mi.capture.options import COARSE
+from tilegen_mi.capture.options import COARSE, CaptureOptions
 from tilegen_mi.checks import parse_seeds
 
 from tilegen_mi.progress import progress
@@ -285,7 +285,8 @@ def main(argv=None) -> int:
     ap.add_argument("--refine", type=int, default=150, help="refinement steps of gan-refine (default 150)")
     ap.add_argument("--seeds", default="900000-900003", help="held-out procedural seeds (default 4 per class)")
     ap.add_argument("--renderer", default="mitsuba", choices=("mitsuba", "builtin"))
-    ap.add_argument("--spp", type=int, default=4, help="Mitsuba samples per pixel in the loop (default 4, the capture default)")
+    ap.add_argument("--spp", type=int, default=CaptureOptions.spp,
+                    help=f"Mitsuba samples per pixel in the loop (default {CaptureOptions.spp}, the capture default)")
     ap.add_argument("--coarse", type=float, default=COARSE,
                     help=f"fraction of the steps at half resolution (default {COARSE}, the capture default)")
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or <class>/G_ema.safetensors "

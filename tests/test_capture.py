@@ -476,3 +476,20 @@ def test_coarse_to_fine_schedule(tile_G, tile_target, stone_target):
     for bad in (1.0, -0.1, float("nan")):
         with pytest.raises(ValueError, match="coarse"):
             opt.capture(tile_target.photo, "tile", coarse=bad, **kw)
+
+
+def test_final_rerender_takes_at_least_four_samples_per_pixel(mi, stone_G, stone_target):
+    """The loop's 1 spp default does not reach the final re-render, which people look at; the renderer's
+    scene is shared, not reloaded."""
+    from tilegen_mi.capture.options import FINAL_SPP
+    from tilegen_mi.render import get_renderer
+
+    res = opt.capture(stone_target.photo, "stone", generator=stone_G, steps=2, size=SIZE, progress=False,
+                      embed_steps=2, coarse=0)
+    assert res.options.spp == 1 and res.final["spp"] == {"steps": 1, "final": FINAL_SPP}
+    res8 = opt.capture(stone_target.photo, "stone", generator=stone_G, steps=1, size=SIZE, progress=False,
+                       embed_steps=2, spp=8)
+    assert res8.final["spp"] == {"steps": 8, "final": 8}
+    r = get_renderer("mitsuba", res=SIZE, spp=1)
+    r4 = r.with_spp(4)
+    assert r4.spp == 4 and r.spp == 1 and r4.scene is r.scene

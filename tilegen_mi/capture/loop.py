@@ -78,7 +78,7 @@ from ..system.cpu import resolve_precision
 from ..tiling import boundary_band
 from .inputs import check_inputs
 from .losses import CaptureLoss, pixel_loss
-from .options import CLASS_INIT, REFINE_MULTI, CaptureOptions, CaptureResult
+from .options import FINAL_SPP, CLASS_INIT, REFINE_MULTI, CaptureOptions, CaptureResult
 from .params import CameraField, CoarseToFine, GanParams, PixelParams, prepare_generator
 from .stage import Objective, Stage
 
@@ -309,6 +309,10 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     t_opt = time.perf_counter()
 
     # ---- final unshifted pass -----------------------------------------------------------------------
+    final_spp = options.spp
+    if own_renderer and hasattr(objective.renderer, "with_spp") and options.spp < FINAL_SPP:
+        final_spp = FINAL_SPP
+        objective = dataclasses.replace(objective, renderer=objective.renderer.with_spp(final_spp))
     with torch.no_grad():
         x = params.maps(full=True).detach()
         mat_full = Material.from_channels(x, height_scale=float(log_h.detach().exp()), material_class=cls)
@@ -318,6 +322,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     if not math.isfinite(final["total"]):
         raise CaptureDiverged("capture produced a non-finite final render; try a smaller --lr")
     final["coarse"] = {"steps": coarse[0] if coarse else 0, "render_size": coarse[1].n if coarse else n}
+    if hasattr(objective.renderer, "with_spp"):
+        final["spp"] = {"steps": options.spp, "final": final_spp}
     final["camera_field"] = field.record()
     final["boundary_band"] = boundary_band(x[:, :3])
     meta = {"source": "capture", "method": options.method, "init": options.init, "light_scale": float(log_l.detach().exp()),

@@ -16,7 +16,7 @@ from .losses import L1_WEIGHT
 from ..system.cpu import check_precision
 
 __all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT", "OUTPUTS",
-           "REFINE_MULTI", "COARSE"]
+           "REFINE_MULTI", "COARSE", "FINAL_SPP"]
 
 METHODS = ("gan", "pixel", "pixel-style")
 INITS = ("mean", "random", "embed")
@@ -27,6 +27,9 @@ OUTPUTS = ("tileable", "aligned")
 #: refinement steps of a GAN capture from several photos when ``refine`` is not given, as a fraction of
 #: ``steps`` (200 for the default 500; one photo: 0)
 REFINE_MULTI = 0.4
+#: samples per pixel of the final re-render at least (the loop's ``spp`` may be fewer: a step's gradient
+#: averages over many steps, the final render is looked at)
+FINAL_SPP = 4
 #: fraction of the steps of a one-photo capture rendered at half resolution first (the coarse-to-fine
 #: schedule, see ``CaptureOptions.coarse``)
 COARSE = 0.5
@@ -50,7 +53,9 @@ class CaptureOptions:
             it from the pattern). ``None`` = 1.
         renderer: ``"mitsuba"`` (default) or ``"builtin"``; ignored when a renderer object is passed.
         scene: Mitsuba scene XML (``None`` = the flash scene).
-        spp: Mitsuba samples per pixel.
+        spp: Mitsuba samples per pixel of every step (1: the flash scene's only randomness is where a
+            pixel is sampled, and Adam averages that over the steps); the final re-render takes at least
+            :data:`FINAL_SPP` (a renderer this capture makes itself).
         coarse: the coarse-to-fine schedule of a one-photo capture: this fraction of the steps (0.5: the
             first 250 of the default 500) renders the material at half resolution, the maps 2x2-averaged
             (the height's per-pixel intensity halved, so slopes keep their size), with the photo, the camera
@@ -106,7 +111,7 @@ class CaptureOptions:
     scale: Optional[int] = None
     renderer: str = "mitsuba"
     scene: Optional[str] = None
-    spp: int = 4
+    spp: int = 1
     coarse: float = COARSE
     integrator: str = "direct"
     seed: int = 0

@@ -12,6 +12,8 @@ sky are :mod:`tilegen_mi.render.scenes`.
 """
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from ..system.backend import mitsuba, on_variant_set
@@ -292,6 +294,14 @@ class MitsubaRenderer:
             img = self._wrapped(tex, lsb, self.spp, s_primal, s_grad)
             out.append(img[..., :3].permute(2, 0, 1))
         return torch.stack(out, 0).to(material.device)
+
+    def with_spp(self, spp: int) -> "MitsubaRenderer":
+        """The same renderer (the loaded scene shared, nothing reloaded) at ``spp`` samples per pixel."""
+        if int(spp) < 1:
+            raise InputError(f"spp must be positive, got {spp}")
+        other = copy.copy(self)
+        other.spp = int(spp)
+        return other
 
     def __repr__(self) -> str:
         return (f"MitsubaRenderer(scene={str(self.scene_path)!r}, res={self.res}, spp={self.spp}, "
