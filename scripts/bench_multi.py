@@ -141,9 +141,11 @@ def _capture(method, photos, views, cls, pat, size, steps, overrides):
 
 
 def run(classes, materials: int, size: int, steps, methods, nphotos, seed0: int = 9000, overrides=None,
-        sheets=None) -> dict:
+        sheets=None, photo_bsdf: str = "principled") -> dict:
     """Rows with ``photos``, ``method``, ``per_step_s`` and the metrics (module docstring); ``steps`` None: the
-    capture's default steps. ``sheets``: a folder to write ``CLASS_METHOD_K_views.png`` sheets into."""
+    capture's default steps. ``sheets``: a folder to write ``CLASS_METHOD_K_views.png`` sheets into.
+    ``photo_bsdf``: the BSDF the photos are rendered with (``lambert_ggx``, the loop's own model, takes the
+    model mismatch out)."""
     from tilegen_mi.capture.multi import views_sheet
     from tilegen_mi.maps import save_image
 
@@ -154,7 +156,7 @@ def run(classes, materials: int, size: int, steps, methods, nphotos, seed0: int 
         for i in range(materials):
             seed = seed0 + i
             gt, pat = sample_material(cls, seed, size)
-            photos, _ = make_photos(gt, views, seed)
+            photos, _ = make_photos(gt, views, seed, photo_bsdf)
             for method in methods:
                 for k in nphotos:
                     t0 = time.perf_counter()
@@ -178,7 +180,7 @@ def run(classes, materials: int, size: int, steps, methods, nphotos, seed0: int 
                                    views_sheet(torch.cat([photos[:k], photos[-1:]]), torch.cat([seen, out])))
     return {"setting": {"classes": classes, "materials_per_class": materials, "size": size, "steps": steps,
                         "methods": methods, "photos": nphotos, "cameras_cm": CAMERAS_CM, "square_cm": SQUARE_CM,
-                        "light_pow": LIGHT_POW, "photo_bsdf": "principled", "loop_bsdf": "lambert_ggx",
+                        "light_pow": LIGHT_POW, "photo_bsdf": photo_bsdf, "loop_bsdf": "lambert_ggx",
                         "degradation": "exposure 0.5 x U(0.9,1.1), noise 0.01, 8 bit", "overrides": overrides or {}},
             "rows": rows, "summary": summary(rows)}
 
@@ -223,6 +225,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="capture option overrides")
     ap.add_argument("--sheets", metavar="DIR", help="write a views.png sheet per capture into DIR")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1: small ops on 2 shared cores)")
+    ap.add_argument("--photo-bsdf", default="principled", choices=("principled", "lambert_ggx"),
+                    help="BSDF the photos are rendered with (lambert_ggx: the loop's own model, no mismatch)")
     ap.add_argument("--json", action="store_true", help="print the full report as JSON at the end")
     a = ap.parse_args(argv)
     if a.threads:
@@ -232,7 +236,8 @@ def main(argv=None) -> int:
         import os
 
         os.makedirs(a.sheets, exist_ok=True)
-    rep = run(a.classes, a.materials, a.size, a.steps, a.methods, a.photos, overrides=over, sheets=a.sheets)
+    rep = run(a.classes, a.materials, a.size, a.steps, a.methods, a.photos, overrides=over, sheets=a.sheets,
+              photo_bsdf=a.photo_bsdf)
     if a.json:
         print(json.dumps(rep, indent=1))
     else:
