@@ -239,7 +239,10 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_captures(coll, tmp_path):
     env = dict(os.environ, DRJIT_CACHE_DIR=os.environ.get("DRJIT_CACHE_DIR", str(ROOT / ".drjit_cache")))
     proc = subprocess.Popen([sys.executable, "-m", "tilegen_mi", *batch_args(coll, m, out, "--workers", "1")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            start_new_session=True)
+                            start_new_session=True,
+                            # a shell's background job ignores SIGINT, and children inherit that: Ctrl-C here
+                            # is the terminal's, so the command gets the default disposition
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         t0 = time.time()
         while time.time() - t0 < 120:

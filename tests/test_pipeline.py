@@ -233,10 +233,15 @@ def test_a_signal_while_the_commands_import_is_one_line(monkeypatch, capsys, sig
         time.sleep(5)  # the handler interrupts this
 
     monkeypatch.setattr(cli, "build_parser", slow_imports)
-    before = signal.getsignal(signal.SIGTERM)
-    assert cli.main(["capture"]) == code
-    assert capsys.readouterr().err.strip() == f"tilegen: {word}"
-    assert signal.getsignal(signal.SIGTERM) == before  # the handler is removed again
+    # Python's own Ctrl-C handler, also where the tests run as a shell's background job (SIGINT ignored there)
+    prev_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        before = signal.getsignal(signal.SIGTERM)
+        assert cli.main(["capture"]) == code
+        assert capsys.readouterr().err.strip() == f"tilegen: {word}"
+        assert signal.getsignal(signal.SIGTERM) == before  # the handler is removed again
+    finally:
+        signal.signal(signal.SIGINT, prev_int)
 
 
 @pytest.mark.parametrize("command", ["generate", "dataset", "validate", "export"])
