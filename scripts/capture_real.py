@@ -78,6 +78,9 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=128, help="capture resolution (default 128)")
     ap.add_argument("--steps", type=int, default=150, help="steps per capture (default 150)")
     ap.add_argument("--renderer", default="mitsuba", choices=("mitsuba", "builtin"))
+    ap.add_argument("--coarse", type=float, default=None,
+                    help="fraction of the steps at half resolution (default: the capture's; 0 = every step at N)")
+    ap.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel in the loop (default: the capture's)")
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or "
                                                           "<class>/G_ema.safetensors (default: shipped weights)")
     ap.add_argument("--generator", default=None, help="one generator file or run folder for the (single) class")
@@ -129,8 +132,9 @@ def main(argv=None) -> int:
         photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
                                            None if pat is None else args.photos / pat, size=args.size,
                                            notice=lambda m: print(m, file=sys.stderr))
+        given = {k: v for k, v in (("coarse", args.coarse), ("spp", args.spp)) if v is not None}
         opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False,
-                              refine=args.refine)
+                              refine=args.refine, **given)
         t0 = time.perf_counter()
         row = {"class": cls, "photo": e["photo"], "pattern": pat}
         try:
@@ -191,7 +195,10 @@ def main(argv=None) -> int:
                         "contrast_kept": sum(1 for r in done if r.get("contrast_kept")),
                         "contrast_measured": sum(1 for r in done if "contrast_kept" in r),
                         "leakage_mean": (sum(abs(r["leakage"]) for r in done) / len(done)) if done else None}
+    d = CaptureOptions()
     result = {"settings": {"size": args.size, "steps": args.steps, "refine": args.refine, "renderer": args.renderer,
+                           "coarse": d.coarse if args.coarse is None else args.coarse,
+                           "spp": d.spp if args.spp is None else args.spp,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}
     if args.json:
