@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from tilegen_mi.capture.multi import MultiPhotoLoss, capture_multi
+from tilegen_mi.capture.options import REFINE_MULTI
 from tilegen_mi.capture.params import CoarseToFine, torus_upsample
 from tilegen_mi.features import get_extractor
 from tilegen_mi.maps.color import tonemap
@@ -70,7 +71,8 @@ def test_several_photos_refine_by_default_and_record_it(photos3, output, one_thr
     assert res.material.meta["refinement"] == ref and max(ref["mean_change"].values()) > 0
     default = capture_multi(photos3[:2], VIEWS[:2], "stone", generator=_tiny("stone"), size=32, steps=5,
                             renderer="builtin", progress=False, options=None, refine_levels=1)
-    assert default.options.refine == 2 and default.final["refinement"]["steps"] == 2  # 0.4 x steps
+    n = round(REFINE_MULTI * 5)
+    assert n > 0 and default.options.refine == n and default.final["refinement"]["steps"] == n
 
 
 def test_edit_of_a_refined_capture_says_it_regenerates_the_gan_material(files, tmp_path, capsys):  # noqa: F811

@@ -25,8 +25,8 @@ RENDERERS = ("mitsuba", "builtin")
 #: sample in the photos, pixel for pixel; need not tile)
 OUTPUTS = ("tileable", "aligned")
 #: refinement steps of a GAN capture from several photos when ``refine`` is not given, as a fraction of
-#: ``steps`` (200 for the default 500; one photo: 0)
-REFINE_MULTI = 0.4
+#: ``steps`` (400 for the default 500; one photo: 0)
+REFINE_MULTI = 0.8
 #: samples per pixel of the final re-render at least (the loop's ``spp`` may be fewer: a step's gradient
 #: averages over many steps, the final render is looked at)
 FINAL_SPP = 4
