@@ -20,7 +20,11 @@ Methods (``--methods``):
 - ``simple``: a per-pixel optimiser written the plain way (:func:`simple_fit`): raw albedo / normal /
   roughness / metallic tensors (the metallic map frees the specular albedo) from a uniform random start, the built-in Lambert + GGX shading
   (``tilegen_mi.render.builtin.shade`` via ``render_flash(normal=...)``), pixel-aligned L2 of the display
-  images over the photos, Adam lr 0.01, 1000 steps, no exposure or light variables.
+  images over the photos, Adam lr 0.01, 1000 steps, no exposure or light variables;
+- ``truth``: no capture: the ground-truth maps rendered in the loop's model (``lambert_ggx``) with the photos'
+  true exposures (the held-out photo with the seen photos' mean, as a capture's light scale would be). Its
+  scores are the floor the loop's model reaches with perfect maps: what is left is the model mismatch with the
+  photos' BSDF, the noise, the 8 bits and the held-out photo's unknown exposure.
 
 Per row: seen-photo L1 (mean |display render - photo| over the captured photos, with the capture's light
 scale and gains), held-out style distance, mean-colour error and L1 (light scale only: the held-out photo's
@@ -156,13 +160,18 @@ def run(classes, materials: int, size: int, steps, methods, nphotos, seed0: int 
         for i in range(materials):
             seed = seed0 + i
             gt, pat = sample_material(cls, seed, size)
-            photos, _ = make_photos(gt, views, seed, photo_bsdf)
+            photos, exposure = make_photos(gt, views, seed, photo_bsdf)
             for method in methods:
                 for k in nphotos:
                     t0 = time.perf_counter()
                     if method == "simple":
                         mat, nrm, rend, per = simple_fit(photos[:k], views[:k])
                         seen, out = rend(views[:k]), rend([held])
+                    elif method == "truth":
+                        mat, per = gt, 0.0
+                        with torch.no_grad():
+                            seen = RectifiedMitsubaRenderer(views[:k])(gt, light_scale=exposure[:k])
+                            out = RectifiedMitsubaRenderer([held])(gt, light_scale=exposure[:k].mean().view(1))
                     else:
                         mat, rend, per, _ = _capture(method, photos[:k], views[:k], cls, pat, size, steps,
                                                      overrides or {})
@@ -220,7 +229,8 @@ def main(argv=None) -> int:
     ap.add_argument("--materials", type=int, default=1, help="materials per class")
     ap.add_argument("--size", type=int, default=128)
     ap.add_argument("--steps", type=int, default=None, help="capture steps (default: the capture's default)")
-    ap.add_argument("--methods", nargs="+", default=["gan", "aligned", "pixel", "simple"])
+    ap.add_argument("--methods", nargs="+", default=["gan", "aligned", "pixel", "simple", "truth"],
+                    choices=("gan", "aligned", "pixel", "simple", "truth"))
     ap.add_argument("--photos", nargs="+", type=int, default=[1, 3, 8])
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="capture option overrides")
     ap.add_argument("--sheets", metavar="DIR", help="write a views.png sheet per capture into DIR")
