@@ -199,6 +199,8 @@ CASES: list[Case] = [
     C("capture-lr-negative", ["capture", PH, "--class", "stone", "--lr", "-1", "--out", "{T}/o"], ("lr",)),
     C("capture-threads-negative", ["capture", PH, "--class", "stone", "--threads", "-1", "--out", "{T}/o"], ("--threads",)),
     C("capture-spp-0", ["capture", PH, "--class", "stone", "--spp", "0", "--out", "{T}/o"], ("spp",)),
+    C("capture-refine-lr-0", ["capture", PH, "--class", "stone", "--refine-lr", "0", "--out", "{T}/o"],
+      ("--refine-lr", "0")),
     C("capture-coarse-1.5", ["capture", PH, "--class", "stone", "--coarse", "1.5", "--out", "{T}/o"], ("--coarse", "1.5")),
     C("capture-steps-not-int", ["capture", PH, "--class", "stone", "--steps", "many", "--out", "{T}/o"], ("--steps", "many")),
     C("capture-class-unknown", ["capture", PH, "--class", "wood", "--out", "{T}/o"], ("--class", "wood")),

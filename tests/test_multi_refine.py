@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from tilegen_mi.capture.multi import MultiPhotoLoss, capture_multi
-from tilegen_mi.capture.options import REFINE_MULTI
+from tilegen_mi.capture.options import REFINE_LR, REFINE_MULTI
 from tilegen_mi.capture.params import CoarseToFine, torus_upsample
 from tilegen_mi.features import get_extractor
 from tilegen_mi.maps.color import tonemap
@@ -68,6 +68,7 @@ def test_several_photos_refine_by_default_and_record_it(photos3, output, one_thr
     assert all(shifted) if output == "tileable" else not any(shifted)  # aligned: registered, never rolled
     ref = res.final["refinement"]
     assert ref["output"] == output and ref["levels"] == [8, 16, 32] and ref["tileable"] == (output == "tileable")
+    assert ref["lr"] == REFINE_LR[output] == res.options.refine_lr  # the output's default, resolved and recorded
     assert res.material.meta["refinement"] == ref and max(ref["mean_change"].values()) > 0
     default = capture_multi(photos3[:2], VIEWS[:2], "stone", generator=_tiny("stone"), size=32, steps=5,
                             renderer="builtin", progress=False, options=None, refine_levels=1)

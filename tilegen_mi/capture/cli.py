@@ -18,13 +18,13 @@ from ..checks import check_threads
 from ..classes import CLASSES
 from ..system.cpu import PRECISIONS
 from .multi import EXPOSURES
-from .options import CLASS_INIT, INITS, METHODS, OUTPUTS, REFINE_MULTI, RENDERERS, CaptureOptions
+from .options import CLASS_INIT, INITS, METHODS, OUTPUTS, REFINE_LR, REFINE_MULTI, RENDERERS, CaptureOptions
 from .pipeline import CaptureJob, run_capture
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
 _FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed", "extractor",
-              "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_weight", "output", "precision", "camera_field",
+              "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_lr", "refine_weight", "output", "precision", "camera_field",
               "band_weight", "threads")
 
 
@@ -97,6 +97,9 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"what the refinement fits: tileable = exact periodicity (style loss on the torus), "
                         f"aligned = maps registered to the sample in the photos, pixel for pixel (need not tile; "
                         f"default {d.output})")
+    p.add_argument("--refine-lr", type=float, default=d.refine_lr, metavar="LR",
+                   help="Adam learning rate of --refine (default "
+                        + ", ".join(f"{v:g} {k}" for k, v in REFINE_LR.items()) + ")")
     p.add_argument("--refine-weight", type=float, default=d.refine_weight,
                    help=f"weight of the pull toward the GAN maps during --refine (default {d.refine_weight})")
     p.add_argument("--precision", choices=PRECISIONS, default=d.precision,

@@ -78,7 +78,7 @@ from ..system.cpu import resolve_precision
 from ..tiling import boundary_band
 from .inputs import check_inputs
 from .losses import CaptureLoss, pixel_loss
-from .options import FINAL_SPP, CLASS_INIT, REFINE_MULTI, CaptureOptions, CaptureResult
+from .options import FINAL_SPP, CLASS_INIT, REFINE_LR, REFINE_MULTI, CaptureOptions, CaptureResult
 from .params import CameraField, CoarseToFine, GanParams, PixelParams, prepare_generator
 from .stage import Objective, Stage
 
@@ -249,6 +249,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
                                                                  else 0)
     options = dataclasses.replace(options, init=init if options.method == "gan" else None,
                                   refine=refine if options.method == "gan" else 0,
+                                  refine_lr=options.refine_lr if options.refine_lr is not None else
+                                  REFINE_LR[options.output],
                                   camera_field=options.camera_field if options.camera_field is not None else
                                   (0 if several else 2))
     if options.threads:

@@ -16,7 +16,7 @@ from .losses import L1_WEIGHT
 from ..system.cpu import check_precision
 
 __all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT", "OUTPUTS",
-           "REFINE_MULTI", "COARSE", "FINAL_SPP"]
+           "REFINE_MULTI", "REFINE_LR", "COARSE", "FINAL_SPP"]
 
 METHODS = ("gan", "pixel", "pixel-style")
 INITS = ("mean", "random", "embed")
@@ -27,6 +27,10 @@ OUTPUTS = ("tileable", "aligned")
 #: refinement steps of a GAN capture from several photos when ``refine`` is not given, as a fraction of
 #: ``steps`` (400 for the default 500; one photo: 0)
 REFINE_MULTI = 0.8
+#: Adam learning rate of the refinement per output when ``refine_lr`` is not given: the aligned output's
+#: pixel-aligned loss is well posed and takes twice the step of the tileable output's translated style loss
+#: (docs/multiview.md: leather 8 photos, held-out style 0.0031 -> 0.0024 aligned, unchanged elsewhere)
+REFINE_LR = {"tileable": 0.03, "aligned": 0.06}
 #: samples per pixel of the final re-render at least (the loop's ``spp`` may be fewer: a step's gradient
 #: averages over many steps, the final render is looked at)
 FINAL_SPP = 4
@@ -95,7 +99,8 @@ class CaptureOptions:
             looks like. Style-loss methods only.
         refine: steps of the per-pixel refinement after the GAN stage (0 = none; ``None``: :data:`REFINE_MULTI`
             x ``steps`` with several photos, 0 with one).
-        refine_lr: Adam learning rate of the refinement (on the maps' logits).
+        refine_lr: Adam learning rate of the refinement (on the maps' logits); ``None``: :data:`REFINE_LR` of
+            the output.
         refine_weight: weight of the L1 pull of the refined maps toward the GAN maps.
         refine_levels: coarse-to-fine levels of the refinement (sides m / 2^(L-1), ..., m/2, m; steps split
             evenly).
@@ -132,7 +137,7 @@ class CaptureOptions:
     camera_field_limit: float = 0.7
     band_weight: float = 0.1
     refine: Optional[int] = None
-    refine_lr: float = 0.03
+    refine_lr: Optional[float] = None
     refine_weight: float = 0.1
     refine_levels: int = 3
     output: str = "tileable"
@@ -192,8 +197,9 @@ class CaptureOptions:
             raise InputError(f"output must be one of {OUTPUTS}, got {self.output!r}")
         if self.refine and self.method != "gan":
             raise InputError(f"refine refines a GAN capture; method {self.method!r} is per-pixel already")
-        if not self.refine_lr > 0:
-            raise InputError(f"refine_lr must be positive, got {self.refine_lr}")
+        if self.refine_lr is not None and not (math.isfinite(self.refine_lr) and self.refine_lr > 0):
+            raise InputError(f"refine_lr (--refine-lr) must be a positive learning rate such as 0.03, got "
+                             f"{self.refine_lr}")
         if self.extractor not in EXTRACTORS:
             raise InputError(f"extractor must be one of {EXTRACTORS}, got {self.extractor!r}")
         return self
