@@ -81,6 +81,8 @@ def main(argv=None) -> int:
     ap.add_argument("--coarse", type=float, default=None,
                     help="fraction of the steps at half resolution (default: the capture's; 0 = every step at N)")
     ap.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel in the loop (default: the capture's)")
+    ap.add_argument("--region-weight", type=float, default=None,
+                    help="weight of the capture's region term (default: the capture's)")
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or "
                                                           "<class>/G_ema.safetensors (default: shipped weights)")
     ap.add_argument("--generator", default=None, help="one generator file or run folder for the (single) class")
@@ -132,7 +134,8 @@ def main(argv=None) -> int:
         photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
                                            None if pat is None else args.photos / pat, size=args.size,
                                            notice=lambda m: print(m, file=sys.stderr))
-        given = {k: v for k, v in (("coarse", args.coarse), ("spp", args.spp)) if v is not None}
+        given = {k: v for k, v in (("coarse", args.coarse), ("spp", args.spp), ("region_weight", args.region_weight))
+                 if v is not None}
         opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False,
                               refine=args.refine, **given)
         t0 = time.perf_counter()
@@ -199,6 +202,7 @@ def main(argv=None) -> int:
     result = {"settings": {"size": args.size, "steps": args.steps, "refine": args.refine, "renderer": args.renderer,
                            "coarse": d.coarse if args.coarse is None else args.coarse,
                            "spp": d.spp if args.spp is None else args.spp,
+                           "region_weight": d.region_weight if args.region_weight is None else args.region_weight,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}
     if args.json:

@@ -493,3 +493,65 @@ def test_final_rerender_takes_at_least_four_samples_per_pixel(mi, stone_G, stone
     r = get_renderer("mitsuba", res=SIZE, spp=1)
     r4 = r.with_spp(4)
     assert r4.spp == 4 and r.spp == 1 and r4.scene is r.scene
+
+
+def test_region_loss_pins_each_region_colour_and_follows_the_maps(tile_G, tile_target):
+    """The region term is 0 for the photo itself (the pattern aligned to it at its shift), sees an inverted
+    brick/grout contrast that the style term cannot place, has a gradient, and in a capture its pattern moves
+    with the maps (the same material rolled with its pattern scores the same)."""
+    from tilegen_mi.capture.losses import RegionLoss
+    from tilegen_mi.data import sample_material
+
+    _, pat = sample_material("tile", 3, res=64)
+    faces = torch.roll(pat, (3, -5), (2, 3))
+    brick, grout = torch.tensor([0.55, 0.25, 0.18]).view(1, 3, 1, 1), torch.tensor([0.7, 0.7, 0.68]).view(1, 3, 1, 1)
+    photo = faces * brick + (1 - faces) * grout
+    term = RegionLoss(photo, pat, weight=0.1)
+    assert term.shift == [3, -5] and term.weight == 0.1
+    mask = (faces > 0.5).float()
+    assert float(term(photo, mask)) < 1e-6
+    inverted = faces * grout + (1 - faces) * brick  # the same colours, each in the other region
+    want = 2 * float((brick - grout).abs().mean())
+    assert float(term(inverted, mask)) == pytest.approx(want, rel=0.05)
+    x = inverted.clone().requires_grad_(True)
+    term(x, mask).sum().backward()
+    assert torch.isfinite(x.grad).all() and float(x.grad.abs().sum()) > 0
+    with pytest.raises(ValueError, match="no faces or no grout"):
+        RegionLoss(photo, torch.ones_like(pat), weight=0.1)
+    # in a capture: recorded per step, the alignment in the notices, off without a pattern's photo
+    kw = dict(pattern=tile_target.pattern, generator=tile_G, steps=3, size=SIZE, renderer="builtin",
+              progress=False, seed=3)
+    res = opt.capture(tile_target.photo, "tile", region_weight=0.1, **kw)
+    assert all(h["region"] > 0 for h in res.history) and any("region term" in e for e in res.events)
+    assert res.final["region_term"]["weight"] == 0.1 and len(res.final["region_term"]["photo_faces"]) == 3
+    assert "region" not in opt.capture(tile_target.photo, "tile", **kw).history[0]
+    with pytest.raises(ValueError, match="region_weight"):
+        opt.capture(tile_target.photo, "tile", region_weight=-1.0, **kw)
+
+
+def test_region_term_moves_with_the_maps():
+    """A material whose albedo follows its pattern scores the same region term under any translation of the
+    maps (the pattern is rolled with them), under an image-fixed uniform light."""
+    from tilegen_mi.capture.losses import RegionLoss
+    from tilegen_mi.capture.params import CameraField
+    from tilegen_mi.capture.stage import Objective
+    from tilegen_mi.data import sample_material
+    from tilegen_mi.maps.material import Material
+
+    n = 64
+    _, pat = sample_material("tile", 5, res=n)
+    alb = pat * torch.tensor([0.4, 0.15, 0.1]).view(1, 3, 1, 1) + (1 - pat) * 0.5
+    mat = Material(alb, torch.zeros(1, 1, n, n), torch.full((1, 1, n, n), 0.8), height_scale=1.0)
+    flat = lambda m, seed=None, light_scale=1.0: m.albedo * light_scale  # noqa: E731  (uniform light)
+    photo = alb.clamp(0, 1) ** (1 / 2.2)
+    term = RegionLoss(photo, pat, weight=1.0)
+    zero = lambda img: {"total": img.new_zeros(img.shape[0])}  # noqa: E731
+    obj = Objective("tile", n, flat, zero, CameraField(n, 0), torch.tensor(0.0), torch.tensor(0.0), region=term)
+    x = mat.stack_channels()
+    base = float(obj(x, 0)[0]["region"])
+    moved = [float(obj(x, 0, dy, dx)[0]["region"]) for dy, dx in ((5, 7), (31, 2), (-9, 40))]
+    assert base < 1e-3 and max(moved) < 1e-3
+    # a translation of the maps without their pattern would mix the regions
+    detached = Objective("tile", n, lambda m, seed=None, light_scale=1.0: torch.roll(m.albedo, (-5, -7), (2, 3)),
+                         zero, CameraField(n, 0), torch.tensor(0.0), torch.tensor(0.0), region=term)
+    assert float(detached(x, 0, 5, 7)[0]["region"]) > 10 * max(base, 1e-4)

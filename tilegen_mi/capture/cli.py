@@ -25,7 +25,7 @@ from .pipeline import CaptureJob, run_capture
 #: ``--no-shift`` and ``--fixed-scales``).
 _FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed", "extractor",
               "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_lr", "refine_weight", "output", "precision", "camera_field",
-              "band_weight", "threads")
+              "band_weight", "region_weight", "threads")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -112,6 +112,10 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--band-weight", type=float, default=d.band_weight,
                    help=f"penalty on the albedo's lowest spatial frequency, i.e. light baked in as a band at the "
                         f"tile boundaries (default {d.band_weight})")
+    p.add_argument("--region-weight", type=float, default=d.region_weight,
+                   help=f"weight of a term that matches the mean colours of the pattern's faces and of the rest "
+                        f"(bricks and grout) to the photo's, the pattern aligned to the photo once; one photo with "
+                        f"a pattern (default {d.region_weight:g}: off)")
     p.add_argument("--export", default=None, metavar="FORMATS",
                    help="also export the material (gltf | mtlx | usd | mitsuba | all, or a comma list) into OUT/export/")
 

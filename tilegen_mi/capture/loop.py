@@ -77,7 +77,7 @@ from ..nets import load_model
 from ..system.cpu import resolve_precision
 from ..tiling import boundary_band
 from .inputs import check_inputs
-from .losses import CaptureLoss, pixel_loss
+from .losses import CaptureLoss, RegionLoss, pixel_loss
 from .options import FINAL_SPP, CLASS_INIT, REFINE_LR, REFINE_MULTI, CaptureOptions, CaptureResult
 from .params import CameraField, CoarseToFine, GanParams, PixelParams, prepare_generator
 from .stage import Objective, Stage
@@ -294,7 +294,15 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     if views is not None:  # per-photo exposure scales of a multi-photo capture
         scales = scales + views.variables()
     band_weight = 0.0 if aligned else options.band_weight
-    objective = Objective(cls, n, renderer, loss_fn, field, log_h, log_l, band_weight)
+    region = None
+    if options.region_weight and pattern is not None and views is None and not aligned:
+        region = RegionLoss(target, pattern, options.region_weight)
+        events.append(f"region term: the pattern aligned to the photo at shift {region.shift} (correlation "
+                      f"{region.correlation:+.2f})")
+    elif options.region_weight:
+        events.append("region_weight ignored: the region term needs one photo and a pattern, and a style-loss "
+                      "method")
+    objective = Objective(cls, n, renderer, loss_fn, field, log_h, log_l, band_weight, region=region)
     stage = Stage(objective, options, m, aligned=aligned, events=events, callback=callback)
     coarse = _coarse_schedule(options, objective, target, extractor, own_renderer)
 
@@ -324,6 +332,11 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     if not math.isfinite(final["total"]):
         raise CaptureDiverged("capture produced a non-finite final render; try a smaller --lr")
     final["coarse"] = {"steps": coarse[0] if coarse else 0, "render_size": coarse[1].n if coarse else n}
+    if region is not None:
+        final["region_term"] = {"weight": region.weight, "photo_shift": region.shift,
+                                "correlation": round(region.correlation, 4),
+                                "photo_faces": [round(float(v), 4) for v in region.photo_in],
+                                "photo_rest": [round(float(v), 4) for v in region.photo_out]}
     if hasattr(objective.renderer, "with_spp"):
         final["spp"] = {"steps": options.spp, "final": final_spp}
     final["camera_field"] = field.record()

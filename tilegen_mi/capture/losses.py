@@ -74,6 +74,51 @@ class CaptureLoss(nn.Module):
         return {"total": self.style_weight * style + self.l1_weight * l1, "style": style, "l1": l1}
 
 
+class RegionLoss(nn.Module):
+    """Mean display colour of the pattern's faces and of the rest (bricks and grout, leather faces and
+    creases), render against photo: ``mean |in(img) - in(photo)| + mean |out(img) - out(photo)|``.
+
+    The style term is blind to *where* a colour sits, so it can paint the grout with the bricks' colour and
+    the other way round (contrast inverted); this term pins each region's mean colour. The photo's regions
+    come from the pattern aligned to it once (:func:`~tilegen_mi.capture.validate.align_pattern`: a drawn
+    pattern approximates the photo's layout, it is not pixel-registered); the render's from the pattern moved
+    with the maps.
+
+    Args:
+        target: (1, 3, N, N) display-encoded photo in [0, 1].
+        pattern: (1, 1, M, M) the capture's pattern in [0, 1] (> 0.5 = face), in the material's frame.
+        weight: weight of the term in the capture loss.
+
+    Call:
+        ``loss(img, mask)`` with ``img`` (B, 3, n, n) display-encoded and ``mask`` (1, 1, n, n) the faces'
+        share per pixel in the render's frame returns the (B,) term.
+    """
+
+    def __init__(self, target: torch.Tensor, pattern: torch.Tensor, weight: float):
+        super().__init__()
+        from .validate import align_pattern
+
+        check_shape(target, "1,3,N,N", "target")
+        check_shape(pattern, "1,1,M,M", "pattern")
+        n = target.shape[-1]  # the photo shows the top-left n x n window of an M x M material
+        q, self.shift, self.correlation = align_pattern(target, pattern[..., :n, :n])
+        t = target.detach().float().clamp(0, 1)[0]
+        if bool(q.all()) or not bool(q.any()):
+            raise ValueError("the pattern has no faces or no grout at the photo's size")
+        self.register_buffer("photo_in", t[:, q].mean(1))
+        self.register_buffer("photo_out", t[:, ~q].mean(1))
+        self.register_buffer("pattern", (pattern.detach().float() > 0.5).float())
+        self.weight = float(weight)
+
+    def forward(self, img: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        check_shape(img, "B,3,n,n", "img")
+        w_in = mask.to(img.dtype)
+        w_out = 1 - w_in
+        m_in = (img * w_in).sum((2, 3)) / w_in.sum().clamp_min(1e-6)
+        m_out = (img * w_out).sum((2, 3)) / w_out.sum().clamp_min(1e-6)
+        return (m_in - self.photo_in).abs().mean(1) + (m_out - self.photo_out).abs().mean(1)
+
+
 def pixel_loss(target: torch.Tensor, extractor: nn.Module | None = None) -> CaptureLoss:
     """The fair per-pixel baseline's loss: mean |tonemap(render) - photo| per pixel at full resolution,
     pixel-aligned, no style term (as in Mitsuba's texture-optimisation tutorials). The style distance to
@@ -81,4 +126,4 @@ def pixel_loss(target: torch.Tensor, extractor: nn.Module | None = None) -> Capt
     return CaptureLoss(target, extractor, l1_weight=1.0, l1_size=None, style_weight=0.0)
 
 
-__all__ = ["CaptureLoss", "pixel_loss", "L1_WEIGHT", "L1_SIZE"]
+__all__ = ["CaptureLoss", "RegionLoss", "pixel_loss", "L1_WEIGHT", "L1_SIZE"]

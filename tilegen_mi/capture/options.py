@@ -97,6 +97,9 @@ class CaptureOptions:
         band_weight: weight of the penalty on the albedo's lowest spatial frequency (one period per tile;
             :func:`tilegen_mi.tiling.band_amplitudes`), which is what light baked into a periodic albedo
             looks like. Style-loss methods only.
+        region_weight: weight of the :class:`~tilegen_mi.capture.losses.RegionLoss` (the mean colours of the
+            pattern's faces and of the rest, render against photo, the pattern aligned to the photo once); one
+            photo with a pattern, style-loss methods; 0 = off.
         refine: steps of the per-pixel refinement after the GAN stage (0 = none; ``None``: :data:`REFINE_MULTI`
             x ``steps`` with several photos, 0 with one).
         refine_lr: Adam learning rate of the refinement (on the maps' logits); ``None``: :data:`REFINE_LR` of
@@ -136,6 +139,7 @@ class CaptureOptions:
     camera_field: Optional[int] = None
     camera_field_limit: float = 0.7
     band_weight: float = 0.1
+    region_weight: float = 0.0
     refine: Optional[int] = None
     refine_lr: Optional[float] = None
     refine_weight: float = 0.1
@@ -185,7 +189,7 @@ class CaptureOptions:
             raise InputError(f"camera_field must be a degree from 0 to 4, got {self.camera_field}")
         if not self.camera_field_limit > 0:
             raise InputError(f"camera_field_limit must be positive, got {self.camera_field_limit}")
-        for name in ("band_weight", "refine_weight"):
+        for name in ("band_weight", "refine_weight", "region_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v}")

@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from ..errors import CaptureDiverged
 from ..maps.color import tonemap
 from ..maps.material import Material
+from ..periodic import shift_periodic
 from ..tiling import band_amplitudes
 from .options import CaptureOptions
 
@@ -47,7 +48,9 @@ class Objective:
     steps: the height's per-pixel intensity divided by ``pool``, so that slopes keep their size), the
     ``n x n`` window is rendered with ``light_scale = exp(log_l)`` and
     multiplied by the camera field, and ``loss_fn`` scores the tonemapped image; ``band_weight`` times the
-    albedo's lowest-frequency amplitude is added (0 for pixel-aligned losses).
+    albedo's lowest-frequency amplitude is added (0 for pixel-aligned losses), and ``region.weight`` times
+    the :class:`~.losses.RegionLoss` of the window when ``region`` is set (its pattern moved and pooled with the
+    maps).
     """
 
     cls: str
@@ -59,6 +62,7 @@ class Objective:
     log_l: torch.Tensor
     band_weight: float = 0.0
     pool: int = 1
+    region: Optional[Callable] = None
 
     def __call__(self, x: torch.Tensor, seed: int, dy: int = 0, dx: int = 0) -> tuple[dict, torch.Tensor]:
         mat = Material.from_channels(x, height_scale=self.log_h.exp(), material_class=self.cls)
@@ -68,7 +72,14 @@ class Objective:
             k = self.pool
             mat = mat.map_tensors(lambda t: F.avg_pool2d(t, k)).replace(height_scale=mat.height_scale / k)
         img = self.renderer(window(mat, self.n), seed=seed, light_scale=self.log_l.exp()) * self.field()
-        losses = self.loss_fn(tonemap(img))
+        disp = tonemap(img)
+        losses = self.loss_fn(disp)
+        if self.region is not None:  # the pattern moves with the maps: the render's regions
+            pat = shift_periodic(self.region.pattern, dy, dx) if dy or dx else self.region.pattern
+            if self.pool > 1:
+                pat = F.avg_pool2d(pat, self.pool)
+            losses["region"] = self.region(disp, pat[..., :self.n, :self.n])
+            losses["total"] = losses["total"] + self.region.weight * losses["region"]
         if self.band_weight:
             band = band_amplitudes(x[:, :3]).sum(1)
             losses["band"] = band

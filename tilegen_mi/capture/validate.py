@@ -33,7 +33,7 @@ from ..maps.color import tonemap
 from ..maps.resample import resize
 from ..output import OutputFolder
 
-__all__ = ["validate", "compare_images", "highlight_centre", "pattern_contrast", "contrast_kept", "add_arguments",
+__all__ = ["validate", "compare_images", "highlight_centre", "pattern_contrast", "align_pattern", "contrast_kept", "add_arguments",
            "run"]
 
 
@@ -66,6 +66,21 @@ def pattern_contrast(img: torch.Tensor, pattern: torch.Tensor) -> dict:
         ``{"contrast": inside / outside, "inside", "outside", "shift": [dy, dx], "correlation"}``.
     """
     lum = _lum(img.detach().float())[0, 0]
+    q, shift, c = align_pattern(img, pattern)
+    inside, outside = float(lum[q].mean()), float(lum[~q].mean())
+    return {"contrast": inside / max(outside, 1e-6), "inside": inside, "outside": outside, "shift": shift,
+            "correlation": c}
+
+
+def align_pattern(img: torch.Tensor, pattern: torch.Tensor) -> tuple[torch.Tensor, list, float]:
+    """The pattern's region mask in an image's frame: ``(mask, [dy, dx], correlation)``.
+
+    ``pattern`` (1, 1, M, M; > 0.5 = brick face) is resized to the image (1, 3, N, N) and rolled by the
+    circular shift with the strongest absolute correlation between the image's luminance and the pattern;
+    ``mask`` is the (N, N) bool map of the faces, ``[dy, dx]`` the shift (wrapped to [-N/2, N/2]) and
+    ``correlation`` the normalised correlation at it.
+    """
+    lum = _lum(img.detach().float())[0, 0]
     n = lum.shape[-1]
     p = (resize(pattern.detach().float(), n, "bilinear")[0, 0] > 0.5).float()
     a, b = lum - lum.mean(), p - p.mean()
@@ -73,10 +88,7 @@ def pattern_contrast(img: torch.Tensor, pattern: torch.Tensor) -> dict:
     k = int(corr.abs().flatten().argmax())
     dy, dx = k // n, k % n
     q = torch.roll(p, (dy, dx), (0, 1)) > 0.5
-    inside, outside = float(lum[q].mean()), float(lum[~q].mean())
-    return {"contrast": inside / max(outside, 1e-6), "inside": inside, "outside": outside,
-            "shift": [int(dy if dy <= n // 2 else dy - n), int(dx if dx <= n // 2 else dx - n)],
-            "correlation": float(corr.flatten()[k])}
+    return q, [int(dy if dy <= n // 2 else dy - n), int(dx if dx <= n // 2 else dx - n)], float(corr.flatten()[k])
 
 
 def contrast_kept(photo_contrast: float, render_contrast: float, factor: float = 1.5) -> bool:
