@@ -23,9 +23,9 @@ from .pipeline import CaptureJob, run_capture
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
-_FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed", "extractor",
-              "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_lr", "refine_weight", "output", "precision", "camera_field",
-              "band_weight", "region_weight", "threads")
+_FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed",
+              "extractor", "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_lr", "refine_weight", "output",
+              "precision", "camera_field", "band_weight", "region_weight", "threads")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

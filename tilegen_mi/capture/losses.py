@@ -16,6 +16,7 @@ from typing import Sequence
 import torch
 import torch.nn as nn
 
+from ..errors import InputError
 from ..shapes import check_shape
 from ..features import DEFAULT_SCALES, get_extractor, style_features
 from ..maps.resample import resize
@@ -104,7 +105,8 @@ class RegionLoss(nn.Module):
         q, self.shift, self.correlation = align_pattern(target, pattern[..., :n, :n])
         t = target.detach().float().clamp(0, 1)[0]
         if bool(q.all()) or not bool(q.any()):
-            raise ValueError("the pattern has no faces or no grout at the photo's size")
+            raise InputError("--region-weight: the pattern has no faces or no grout (values > 0.5 / <= 0.5) at the "
+                             "photo's size; use a pattern with both, or --region-weight 0")
         self.register_buffer("photo_in", t[:, q].mean(1))
         self.register_buffer("photo_out", t[:, ~q].mean(1))
         self.register_buffer("pattern", (pattern.detach().float() > 0.5).float())

@@ -33,8 +33,8 @@ from ..maps.color import tonemap
 from ..maps.resample import resize
 from ..output import OutputFolder
 
-__all__ = ["validate", "compare_images", "highlight_centre", "pattern_contrast", "align_pattern", "contrast_kept", "add_arguments",
-           "run"]
+__all__ = ["validate", "compare_images", "highlight_centre", "pattern_contrast", "align_pattern", "contrast_kept",
+           "add_arguments", "run"]
 
 
 def _lum(img: torch.Tensor) -> torch.Tensor:
