@@ -180,7 +180,7 @@ def _fft_filter(x: torch.Tensor, banks: list[tuple[str, torch.Tensor]], pad: int
 
 def _energy(r: torch.Tensor) -> torch.Tensor:
     """Even/odd pairs (B, 2K, H, W) -> local energy (B, K, H, W) = sqrt(even^2 + odd^2)."""
-    return torch.sqrt(r[:, 0::2] ** 2 + r[:, 1::2] ** 2 + 1e-8)
+    return torch.sqrt(r.unflatten(1, (-1, 2)).square().sum(2) + 1e-8)  # no strided slices: a cheap backward
 
 
 #: Gabor bands (kernel size, envelope sigma px, wavelength px) of the filter banks.
@@ -311,9 +311,8 @@ class FilterBank(FeatureExtractor):
         resp += [_energy(r) * self.kt for r in self._filter(ln, self._lum)]
         if self._opp:
             opp = F.conv2d((x - self.mean) / self.std, self.opp)
-            for name, r in zip(self._opp, self._filter(opp, self._opp)):
-                nb = getattr(self, name).shape[0]
-                resp += [_energy(r[:, :nb]) * self.kt, _energy(r[:, nb:]) * self.kt]
+            # channel-major (both opponent channels' even/odd pairs in turn): one energy per band
+            resp += [_energy(r) * self.kt for r in self._filter(opp, self._opp)]
         return torch.cat(resp, 1)
 
     def _filter(self, x: torch.Tensor, names: list[str]) -> list[torch.Tensor]:

@@ -5,7 +5,6 @@ from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import torch
-import torch.nn.functional as F
 
 from ..classes import CLASSES
 from ..periodic import shift_periodic
@@ -34,9 +33,10 @@ def height_to_normal(height: torch.Tensor, scale: float | torch.Tensor = 10.0, c
     dy = (shift_periodic(height, 1, 0) - shift_periodic(height, -1, 0)) * 0.5
     if isinstance(scale, torch.Tensor) and scale.ndim > 0:
         scale = scale.reshape(-1, 1, 1, 1)
+    nx = scale * dx
     ny = -scale * dy if convention == "gl" else scale * dy
-    n = torch.cat([scale * dx, ny, torch.ones_like(height)], dim=1)
-    return F.normalize(n, dim=1)
+    inv = torch.rsqrt(1.0 + nx * nx + ny * ny)  # |(nx, ny, 1)| >= 1: no epsilon needed
+    return torch.cat([nx * inv, ny * inv, inv], dim=1)
 
 
 def _check_bchw(t: torch.Tensor, c: int, name: str) -> None:
