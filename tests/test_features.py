@@ -54,6 +54,31 @@ def test_gram_definition():
     assert torch.allclose(g, g.transpose(1, 2))
 
 
+def test_gram_and_mean_gradients_match_the_explicit_formula():
+    f = torch.randn(2, 3, 4, 5, dtype=torch.float64, requires_grad=True)
+    g, mu = feat.gram_and_mean(f)
+    m = f.reshape(2, 3, 20)
+    assert torch.allclose(g, m @ m.transpose(1, 2) / 20) and torch.allclose(mu, m.mean(2))
+    # one output alone, both together, and a second derivative through the backward
+    assert torch.autograd.gradcheck(lambda x: feat.gram_and_mean(x)[0], (f,))
+    assert torch.autograd.gradcheck(lambda x: feat.gram_and_mean(x)[1], (f,))
+    assert torch.autograd.gradcheck(lambda x: feat.gram_and_mean(x)[0].sin().sum() + feat.gram_and_mean(x)[1].exp().sum(), (f,))
+    assert torch.autograd.gradgradcheck(lambda x: feat.gram_and_mean(x)[0], (f,))
+
+
+def test_filterbank_statistics_equal_centred_moments():
+    """The bank's channel standard deviations come from the Gram diagonal; they equal the centred formula."""
+    ex = feat.FilterBank().freeze()
+    x = _img(4, 64)
+    for f in ex(x):
+        stats = ex._level_stats(f)
+        b, c = f.shape[:2]
+        m = f.reshape(b, c, -1)
+        sd = torch.sqrt((m - m.mean(2, keepdim=True)).square().mean(2) + 1e-8)
+        from tilegen_mi.features.filterbank import _STAT_WEIGHTS
+        assert torch.allclose(stats[:, -c:], sd * _STAT_WEIGHTS["std"], rtol=1e-4, atol=1e-5)
+
+
 def test_filterbank_is_translation_invariant_for_circular_shifts():
     ex = feat.FilterBank(padding="circular").freeze()  # the periodic variant (default pads by reflection)
     a = _img(3, 64)

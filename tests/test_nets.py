@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from tilegen_mi.nets import GeneratorConfig, TileDiscriminator, TileGenerator, load_generator, save_generator
-from tilegen_mi.nets.ops import upsample2x
-from tilegen_mi.periodic import shift_periodic
+from tilegen_mi.nets.ops import pointwise_conv, upsample2x
+from tilegen_mi.periodic import circular_pad, shift_periodic
 
 SMALL = dict(res=32, start_res=8, enc_bottom=4, z_dim=16, w_dim=16, map_layers=2, channel_base=256,
              channel_max=32)
@@ -59,6 +59,30 @@ def test_upsample_is_periodic_interpolation():
     ref[..., 1::2] = 0.75 * rows + 0.25 * torch.roll(rows, -1, 3)
     assert torch.allclose(up, ref, atol=1e-6)
     assert torch.allclose(up.mean(), x.mean(), atol=1e-6)
+
+
+def test_upsample_border_is_the_wrapped_padding():
+    x = torch.randn(2, 3, 5, 4, dtype=torch.float64)
+    assert torch.allclose(upsample2x(x, 1), circular_pad(upsample2x(x), 1), atol=1e-12)
+    with pytest.raises(ValueError, match="border"):
+        upsample2x(x, 2)
+
+
+@pytest.mark.parametrize("shape,p", [((2, 3, 6, 5), 1), ((1, 2, 4, 7), 2), ((1, 1, 3, 3), 3)])
+def test_circular_pad_matches_torch_and_its_backward_is_the_adjoint(shape, p):
+    x = torch.randn(*shape, dtype=torch.float64, requires_grad=True)
+    y = circular_pad(x, p)
+    assert torch.equal(y, torch.nn.functional.pad(x, (p,) * 4, mode="circular"))
+    g = torch.randn_like(y)
+    (gx,) = torch.autograd.grad(y, x, g, create_graph=True)
+    # <pad(x), g> == <x, fold(g)>: the backward adds every wrapped copy back onto its source pixel
+    assert torch.allclose((y * g).sum(), (x * gx).sum())
+    assert torch.autograd.gradgradcheck(lambda t: circular_pad(t, p), (x,))
+
+
+def test_pointwise_conv_equals_conv2d():
+    x, w = torch.randn(3, 4, 5, 6, dtype=torch.float64), torch.randn(2, 4, 1, 1, dtype=torch.float64)
+    assert torch.allclose(pointwise_conv(x, w), torch.nn.functional.conv2d(x, w))
 
 
 def test_shift_periodic_integer_and_fraction():

@@ -15,18 +15,31 @@ __all__ = ["circular_pad", "circular_pad_any", "pad2d", "shift_periodic", "perio
 
 
 def _wrap_cat(x: torch.Tensor, p: int) -> torch.Tensor:
-    x = torch.cat([x[:, :, -p:], x, x[:, :, :p]], dim=2)
-    return torch.cat([x[..., -p:], x, x[..., :p]], dim=3)
+    """Wrap-around padding by ``p`` into one new buffer (one full-size copy; the corners come with the rows)."""
+    b, c, h, w = x.shape
+    out = x.new_empty(b, c, h + 2 * p, w + 2 * p)
+    out[:, :, p:h + p, p:w + p] = x
+    out[:, :, p:h + p, :p] = x[..., w - p:]
+    out[:, :, p:h + p, w + p:] = x[..., :p]
+    out[:, :, :p] = out[:, :, h:h + p]
+    out[:, :, h + p:] = out[:, :, p:2 * p]
+    return out
 
 
 def _wrap_fold(g: torch.Tensor, p: int) -> torch.Tensor:
-    """Adjoint of :func:`_wrap_cat`: add each padded border onto the pixels it was copied from."""
-    c = g[..., p:-p].clone()
-    c[..., -p:] += g[..., :p]
-    c[..., :p] += g[..., -p:]
-    r = c[:, :, p:-p].clone()
-    r[:, :, -p:] += c[:, :, :p]
-    r[:, :, :p] += c[:, :, -p:]
+    """Adjoint of :func:`_wrap_cat`: add each padded border (and corner) onto the pixels it was copied from."""
+    h, w = g.shape[-2] - 2 * p, g.shape[-1] - 2 * p
+    r = g[:, :, p:h + p, p:w + p].clone()
+    rows, top, bottom = slice(p, h + p), slice(0, p), slice(h + p, h + 2 * p)
+    left, right = slice(0, p), slice(w + p, w + 2 * p)
+    r[:, :, :, w - p:] += g[:, :, rows, left]
+    r[:, :, :, :p] += g[:, :, rows, right]
+    r[:, :, h - p:, :] += g[:, :, top, p:w + p]
+    r[:, :, :p, :] += g[:, :, bottom, p:w + p]
+    r[:, :, h - p:, w - p:] += g[:, :, top, left]
+    r[:, :, h - p:, :p] += g[:, :, top, right]
+    r[:, :, :p, w - p:] += g[:, :, bottom, left]
+    r[:, :, :p, :p] += g[:, :, bottom, right]
     return r
 
 

@@ -31,7 +31,7 @@ import os
 from pathlib import Path
 
 from ..errors import InputError
-from .base import DEFAULT_SCALES, FeatureExtractor, gram_matrices, style_distance, style_distance_to, style_features
+from .base import DEFAULT_SCALES, FeatureExtractor, gram_and_mean, gram_matrices, style_distance, style_distance_to, style_features
 from .filterbank import FilterBank
 from .random import RandomMultiscale
 from .vgg import VGG19_POOL_INDICES, VGG19_WEIGHTS_ENV, VGG19Features, load_state_dict_file
@@ -97,6 +97,6 @@ def get_extractor(name: str = "default", weights: str | os.PathLike | dict | Non
 
 __all__ = [
     "DEFAULT_EXTRACTOR", "DEFAULT_SCALES", "EXTRACTORS", "VGG19_WEIGHTS_ENV", "VGG19_POOL_INDICES",
-    "FeatureExtractor", "VGG19Features", "RandomMultiscale", "FilterBank", "get_extractor", "gram_matrices",
+    "FeatureExtractor", "VGG19Features", "RandomMultiscale", "FilterBank", "get_extractor", "gram_and_mean", "gram_matrices",
     "style_features", "style_distance", "style_distance_to", "load_state_dict_file",
 ]

@@ -17,7 +17,7 @@ from ..shapes import check_shape
 
 from ..maps.resample import resize
 
-__all__ = ["DEFAULT_SCALES", "FeatureExtractor", "gram_matrices", "pyramid", "pyramid_depth", "style_features", "style_distance",
+__all__ = ["DEFAULT_SCALES", "FeatureExtractor", "gram_and_mean", "gram_matrices", "pyramid", "pyramid_depth", "style_features", "style_distance",
            "style_distance_to"]
 
 #: Image rescales at which Gram matrices are computed (the reference uses x1, x1/2, x1/4).
@@ -84,8 +84,47 @@ class FeatureExtractor(nn.Module):
         return torch.cat([self.style_vector(_rescale(img, s)) for s in scales], 1)
 
 
+class _GramMean(torch.autograd.Function):
+    """``(m m^T / N, mean of m over N)`` of (B, C, N) with one product in the backward pass.
+
+    Autograd of ``bmm(m, m^T)`` multiplies twice (once per operand) and adds, and the mean's backward
+    materialises a full-size expanded gradient; here the backward is ``(dG + dG^T) m / N + dmu / N`` in one
+    ``baddbmm``. The backward is built from differentiable ops, so it can itself be differentiated.
+    """
+
+    @staticmethod
+    def forward(ctx, m):
+        ctx.save_for_backward(m)
+        n = m.shape[-1]
+        return torch.bmm(m, m.transpose(1, 2)) / n, m.mean(2)
+
+    @staticmethod
+    def backward(ctx, g_gram, g_mean):
+        (m,) = ctx.saved_tensors
+        n = m.shape[-1]
+        b, c, _ = m.shape
+        s = m.new_zeros(b, c, c) if g_gram is None else (g_gram + g_gram.transpose(1, 2)) / n
+        base = m.new_zeros(b, c, 1) if g_mean is None else (g_mean / n).unsqueeze(2)
+        return torch.baddbmm(base.expand(b, c, n), s, m)
+
+
+def gram_and_mean(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gram matrix ``F F^T / (H W)`` and channel means of one feature map, with a cheap backward.
+
+    Args:
+        f: (B, C, H, W) feature map.
+
+    Returns:
+        (B, C, C) Gram matrix and (B, C) channel means. The Gram's diagonal is the mean square of each channel,
+        so a channel's variance is ``diag - mean**2``.
+    """
+    check_shape(f, "B,C,H,W", "feature map")
+    b, c, h, w = f.shape
+    return _GramMean.apply(f.reshape(b, c, h * w))
+
+
 def gram_matrices(feats: Iterable[torch.Tensor]) -> list[torch.Tensor]:
-    """Gram matrices ``F F^T / (H W)`` of feature maps.
+    """Gram matrices ``F F^T / (H W)`` of feature maps (:func:`gram_and_mean`).
 
     Args:
         feats: feature maps (B, C, H, W).
@@ -93,12 +132,7 @@ def gram_matrices(feats: Iterable[torch.Tensor]) -> list[torch.Tensor]:
     Returns:
         List of (B, C, C) tensors.
     """
-    out = []
-    for f in feats:
-        b, c, h, w = f.shape
-        m = f.reshape(b, c, h * w)
-        out.append(torch.bmm(m, m.transpose(1, 2)) / (h * w))
-    return out
+    return [gram_and_mean(f)[0] for f in feats]
 
 
 def pyramid_depth(side: int, levels: int, min_side: int) -> int:

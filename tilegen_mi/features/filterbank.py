@@ -8,9 +8,10 @@ from typing import Sequence
 import torch
 import torch.nn.functional as F
 
+from ..nets.ops import pointwise_conv
 from ..periodic import pad2d
 from ..shapes import check_shape
-from .base import FeatureExtractor, gram_matrices, pyramid, pyramid_depth
+from .base import FeatureExtractor, gram_and_mean, pyramid, pyramid_depth
 
 __all__ = ["FILTERINGS", "FilterBank"]
 
@@ -310,7 +311,7 @@ class FilterBank(FeatureExtractor):
         ln = lum / (_local_mean(lum, self.norm_sigma, self.padding) + 0.02)
         resp += [_energy(r) * self.kt for r in self._filter(ln, self._lum)]
         if self._opp:
-            opp = F.conv2d((x - self.mean) / self.std, self.opp)
+            opp = pointwise_conv((x - self.mean) / self.std, self.opp)
             # channel-major (both opponent channels' even/odd pairs in turn): one energy per band
             resp += [_energy(r) * self.kt for r in self._filter(opp, self._opp)]
         return torch.cat(resp, 1)
@@ -345,11 +346,9 @@ class FilterBank(FeatureExtractor):
 
     def _level_stats(self, f: torch.Tensor) -> torch.Tensor:
         """(B, C^2 + 2C): the weighted Gram entries, channel means and standard deviations of one level."""
-        b, c, h, wd = f.shape
-        m = f.reshape(b, c, h * wd)
-        g = gram_matrices([f])[0]
-        mu = m.mean(2)
-        sd = torch.sqrt((m - mu.unsqueeze(2)).pow(2).mean(2) + 1e-8)
+        g, mu = gram_and_mean(f)
+        # the variance from the Gram diagonal (mean square - squared mean): no further full-size pass
+        sd = torch.sqrt((torch.diagonal(g, dim1=1, dim2=2) - mu.square()).clamp_min(0.0) + 1e-8)
         sw = _STAT_WEIGHTS
         return torch.cat([(g * self.gram_weight.to(f.dtype)).flatten(1), mu * sw["mean"], sd * sw["std"]], 1)
 

@@ -27,22 +27,60 @@ LRELU_GAIN = math.sqrt(2.0)
 # ------------------------------------------------------------------------------------------------
 # functional helpers
 # ------------------------------------------------------------------------------------------------
-def upsample2x(x: torch.Tensor) -> torch.Tensor:
+#: Per-axis weights of periodic bilinear 2x upsampling as a stride-2 transposed convolution: output 2i gets
+#: 0.25 x[i-1] + 0.75 x[i], output 2i+1 gets 0.75 x[i] + 0.25 x[i+1].
+_BILINEAR_2X = (0.25, 0.75, 0.75, 0.25)
+_UP_KERNELS: dict = {}
+
+
+def _bilinear_kernel(channels: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """The (C, 1, 4, 4) depthwise kernel of :func:`upsample2x` (cached per channels, dtype and device)."""
+    key = (channels, dtype, device)
+    k = _UP_KERNELS.get(key)
+    if k is None:
+        a = torch.tensor(_BILINEAR_2X, dtype=dtype, device=device)
+        k = _UP_KERNELS[key] = (a[:, None] * a[None, :]).expand(channels, 1, 4, 4).contiguous()
+    return k
+
+
+def upsample2x(x: torch.Tensor, border: int = 0) -> torch.Tensor:
     """Periodic bilinear 2x upsampling with pixel-centred sampling (no phase offset).
 
     ``out[2i] = 0.75 x[i] + 0.25 x[i-1]`` and ``out[2i+1] = 0.75 x[i] + 0.25 x[i+1]`` with indices taken
     modulo the size, along rows and columns. This equals ``F.interpolate(..., mode='bilinear',
     align_corners=False)`` applied to the infinite periodic signal, so a shift of ``s`` input pixels becomes
-    exactly ``2 s`` output pixels.
+    exactly ``2 s`` output pixels. Computed as a depthwise stride-2 transposed convolution of the input
+    padded by one wrapped pixel (on CPU cheaper forward and backward than ``F.interpolate``).
 
     Args:
         x: (B, C, H, W).
+        border: 0 or 1: also return that many wrapped pixels around the result, the same values as
+            ``circular_pad(upsample2x(x), border)`` without a separate padding pass (a 3x3 convolution's input).
 
     Returns:
-        (B, C, 2H, 2W).
+        (B, C, 2H + 2 border, 2W + 2 border).
     """
-    y = F.interpolate(circular_pad(x, 1), scale_factor=2, mode="bilinear", align_corners=False)
-    return y[..., 2:-2, 2:-2]
+    if border not in (0, 1):
+        raise ValueError(f"upsample2x: border must be 0 or 1, got {border}")
+    c = x.shape[1]
+    y = F.conv_transpose2d(circular_pad(x, 1), _bilinear_kernel(c, x.dtype, x.device), stride=2, groups=c)
+    k = 3 - border
+    return y[..., k:-k, k:-k]
+
+
+def pointwise_conv(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """1x1 convolution ``F.conv2d(x, weight)`` (no bias) as one matrix product: the same values, and on CPU
+    many times cheaper forward and backward than the convolution routine for few channels.
+
+    Args:
+        x: (B, C_in, H, W).
+        weight: (C_out, C_in, 1, 1) or (C_out, C_in).
+
+    Returns:
+        (B, C_out, H, W).
+    """
+    w = weight.reshape(weight.shape[0], -1)
+    return torch.matmul(w, x.flatten(2)).unflatten(2, x.shape[2:])
 
 
 def downsample2x(x: torch.Tensor) -> torch.Tensor:
@@ -138,6 +176,8 @@ class ModulatedConv2d(nn.Module):
     def __init__(self, in_ch: int, out_ch: int, kernel: int, w_dim: int, demodulate: bool = True,
                  upsample: bool = False):
         super().__init__()
+        if upsample and kernel > 3:
+            raise ValueError("an upsampling ModulatedConv2d needs kernel 1 or 3 (upsample2x gives a border of at most 1)")
         self.weight = nn.Parameter(torch.randn(out_ch, in_ch, kernel, kernel))
         self.scale = 1.0 / math.sqrt(in_ch * kernel * kernel)
         self.affine = EqualLinear(w_dim, in_ch, bias_init=1.0)
@@ -148,10 +188,12 @@ class ModulatedConv2d(nn.Module):
     def forward(self, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         styles = self.affine(w)  # (B, in_ch)
         weight = self.weight * self.scale
-        if self.upsample:
-            x = upsample2x(x)
-        x = x * styles[:, :, None, None]
-        y = F.conv2d(circular_pad(x, self.pad), weight)
+        s = styles[:, :, None, None]
+        if self.upsample:  # the convolution's wrapped border comes with the upsampling
+            x = upsample2x(x, self.pad) * s
+        else:
+            x = circular_pad(x * s, self.pad)
+        y = F.conv2d(x, weight) if self.pad else pointwise_conv(x, weight)
         if self.demodulate:  # in float32 also under bf16 autocast (a sum of squares over in_ch * k * k terms)
             s2 = styles.float().square()
             d = (weight.float().square().sum(dim=(2, 3))[None] * s2[:, None, :]).sum(dim=2)  # (B, out)
