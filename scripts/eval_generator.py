@@ -270,13 +270,26 @@ def real_tile_patterns(res: int):
     return out
 
 
+def _feature_scale(cls: str, res: int, capture_scale: bool, feature_scale: float | None) -> float:
+    """The held-out data's feature scale: ``feature_scale`` when given, else the class's capture scale for
+    ``res`` (``capture_scale``), else 1."""
+    from tilegen_mi.classes import get_class
+
+    if feature_scale is not None:
+        return float(feature_scale)
+    return get_class(cls).feature_scale_at(res) if capture_scale else 1.0
+
+
 def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0,
-             res: int | None = None, capture_scale: bool = False, kid_only: bool = False) -> dict:
+             res: int | None = None, capture_scale: bool = False, kid_only: bool = False,
+             feature_scale: float | None = None) -> dict:
     """Metrics of one model. ``res``: evaluation resolution (default the model's training resolution; the
     generators are fully convolutional). ``capture_scale``: held-out data drawn at the class's capture-scale
     feature size for ``res`` (:meth:`tilegen_mi.classes.MaterialClass.feature_scale_at`), the scale that
     matches real photos at the 256 px capture resolution; otherwise at feature scale 1. ``kid_only``: only
-    the KID numbers (the cheap curve a training pilot needs)."""
+    the KID numbers (the cheap curve a training pilot needs). ``feature_scale``: that scale instead (e.g. the
+    training scale of a 128² model, 3 for tile, for 256² maps whose features keep their size in pixels:
+    1.5)."""
     from tilegen_mi.classes import get_class
 
     t0 = time.time()
@@ -284,7 +297,7 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
     cfg = G.cfg
     cls = cfg.material_class or name
     res = int(res or cfg.res)
-    fs = get_class(cls).feature_scale_at(res) if capture_scale else 1.0
+    fs = _feature_scale(cls, res, capture_scale, feature_scale)
     hs = float(cfg.height_scale)
     ch = {"albedo": slice(0, 3), "height": 3, "roughness": 4}
     result = {"class": cls, "model": meta.get("path"), "kimg": meta.get("kimg"), "res": res,
@@ -391,10 +404,11 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
 
 
 def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: int = 3, scale: int = 2,
-                res: int | None = None, capture_scale: bool = False, with_data: bool = False):
+                res: int | None = None, capture_scale: bool = False, with_data: bool = False,
+                feature_scale: float | None = None):
     """docs sample sheet: rows = [pattern,] albedo, height, roughness[, metallic], flash, 2x2 tiled flash.
 
-    ``res`` / ``capture_scale`` as in :func:`evaluate`; ``with_data`` puts the held-out procedural material of
+    ``res`` / ``capture_scale`` / ``feature_scale`` as in :func:`evaluate`; ``with_data`` puts the held-out procedural material of
     each pattern (the data at the same scale) in the row before that pattern's samples."""
     from tilegen_mi.classes import get_class
     from tilegen_mi.maps.material import Material
@@ -404,7 +418,7 @@ def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: 
     G, meta = load_generator(model or name)
     cls = G.cfg.material_class or name
     res = int(res or G.cfg.res)
-    fs = get_class(cls).feature_scale_at(res) if capture_scale else 1.0
+    fs = _feature_scale(cls, res, capture_scale, feature_scale)
     data, pats = heldout_items(cls, res, n_rows, HELD_OUT + 7, fs)
     if pats is None:  # unconditional: as many independent samples as a conditional sheet has rows
         n_rows, n_z = n_rows * n_z, 1
@@ -447,6 +461,8 @@ def main(argv=None) -> int:
     ap.add_argument("--res", type=int, help="evaluation resolution (default: each model's training resolution)")
     ap.add_argument("--capture-scale", action="store_true",
                     help="held-out data at the class's capture-scale feature size for --res (default scale 1)")
+    ap.add_argument("--feature-scale", type=float, default=None,
+                    help="held-out data at this feature scale (overrides --capture-scale)")
     ap.add_argument("--kid-only", action="store_true", help="only the KID numbers")
     ap.add_argument("--sheet-with-data", action="store_true",
                     help="the sheet shows each pattern's held-out procedural material before its samples")
@@ -464,7 +480,7 @@ def main(argv=None) -> int:
     results = {}
     for c in classes:
         r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big, res=args.res,
-                     capture_scale=args.capture_scale, kid_only=args.kid_only)
+                     capture_scale=args.capture_scale, kid_only=args.kid_only, feature_scale=args.feature_scale)
         big = r.pop("_big_maps", None)
         if big is not None and args.save_big:
             from tilegen_mi.maps.io import save_material
@@ -475,7 +491,7 @@ def main(argv=None) -> int:
         if args.sheet or args.sheets:
             path = Path(args.sheet) if args.sheet else ROOT / "docs" / f"samples_{c}.png"
             write_sheet(path, c, args.model, res=args.res, capture_scale=args.capture_scale,
-                        with_data=args.sheet_with_data)
+                        with_data=args.sheet_with_data, feature_scale=args.feature_scale)
             r["sheet"] = str(path)
         if not args.json:
             print(json.dumps(r, indent=1))
