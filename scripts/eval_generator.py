@@ -408,9 +408,8 @@ def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: 
                 feature_scale: float | None = None):
     """docs sample sheet: rows = [pattern,] albedo, height, roughness[, metallic], flash, 2x2 tiled flash.
 
-    ``res`` / ``capture_scale`` / ``feature_scale`` as in :func:`evaluate`; ``with_data`` puts the held-out procedural material of
-    each pattern (the data at the same scale) in the row before that pattern's samples."""
-    from tilegen_mi.classes import get_class
+    ``res`` / ``capture_scale`` / ``feature_scale`` as in :func:`evaluate`; ``with_data`` puts the held-out
+    procedural material of each pattern (the data at the same scale) in the row before that pattern's samples."""
     from tilegen_mi.maps.material import Material
     from tilegen_mi.sheets import SAMPLE_COLUMNS, flash_display, material_columns
     from tilegen_mi.sheets import write_sheet as write_png_sheet
