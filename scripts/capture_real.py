@@ -42,6 +42,7 @@ from pathlib import Path
 
 import torch
 
+from tilegen_mi.capture.options import CLASS_INIT, CLASS_REGION_WEIGHT, INITS
 from tilegen_mi.progress import progress
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,6 +84,9 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=None, help="Mitsuba samples per pixel in the loop (default: the capture's)")
     ap.add_argument("--region-weight", type=float, default=None,
                     help="weight of the capture's region term (default: the capture's)")
+    ap.add_argument("--init", default=None, choices=INITS, help="latent initialisation (default: the class's)")
+    ap.add_argument("--init-candidates", type=int, default=None,
+                    help="random latents --init best scores besides w_avg (default: the capture's)")
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or "
                                                           "<class>/G_ema.safetensors (default: shipped weights)")
     ap.add_argument("--generator", default=None, help="one generator file or run folder for the (single) class")
@@ -134,8 +138,8 @@ def main(argv=None) -> int:
         photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
                                            None if pat is None else args.photos / pat, size=args.size,
                                            notice=lambda m: print(m, file=sys.stderr))
-        given = {k: v for k, v in (("coarse", args.coarse), ("spp", args.spp), ("region_weight", args.region_weight))
-                 if v is not None}
+        given = {k: v for k, v in (("coarse", args.coarse), ("spp", args.spp), ("region_weight", args.region_weight),
+                                   ("init", args.init), ("init_candidates", args.init_candidates)) if v is not None}
         opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False,
                               refine=args.refine, **given)
         t0 = time.perf_counter()
@@ -202,7 +206,10 @@ def main(argv=None) -> int:
     result = {"settings": {"size": args.size, "steps": args.steps, "refine": args.refine, "renderer": args.renderer,
                            "coarse": d.coarse if args.coarse is None else args.coarse,
                            "spp": d.spp if args.spp is None else args.spp,
-                           "region_weight": d.region_weight if args.region_weight is None else args.region_weight,
+                           "region_weight": (args.region_weight if args.region_weight is not None else
+                                             {c: CLASS_REGION_WEIGHT[c] for c in classes}),
+                           "init": args.init or {c: CLASS_INIT[c] for c in classes},
+                           "init_candidates": d.init_candidates if args.init_candidates is None else args.init_candidates,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}
     if args.json:

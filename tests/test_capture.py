@@ -524,7 +524,18 @@ def test_region_loss_pins_each_region_colour_and_follows_the_maps(tile_G, tile_t
     res = opt.capture(tile_target.photo, "tile", region_weight=0.1, **kw)
     assert all(h["region"] > 0 for h in res.history) and any("region term" in e for e in res.events)
     assert res.final["region_term"]["weight"] == 0.1 and len(res.final["region_term"]["photo_faces"]) == 3
-    assert "region" not in opt.capture(tile_target.photo, "tile", **kw).history[0]
+    assert "region" not in opt.capture(tile_target.photo, "tile", region_weight=0.0, **kw).history[0]
+    # the class default: on for tile with a pattern (recorded as the weight used), silent where it cannot apply
+    from tilegen_mi.capture.options import CLASS_REGION_WEIGHT
+
+    default = opt.capture(tile_target.photo, "tile", **kw)
+    assert default.options.region_weight == CLASS_REGION_WEIGHT["tile"] > 0 and "region" in default.history[0]
+    px = opt.capture(tile_target.photo, "tile", method="pixel-style", steps=1, size=SIZE, renderer="builtin",
+                     progress=False)
+    assert not any("region_weight ignored" in e for e in px.events) and "region" not in px.history[0]
+    px = opt.capture(tile_target.photo, "tile", method="pixel-style", steps=1, size=SIZE, renderer="builtin",
+                     progress=False, region_weight=0.2)
+    assert any("region_weight ignored" in e for e in px.events)
     with pytest.raises(ValueError, match="region_weight"):
         opt.capture(tile_target.photo, "tile", region_weight=-1.0, **kw)
 
@@ -555,3 +566,28 @@ def test_region_term_moves_with_the_maps():
     detached = Objective("tile", n, lambda m, seed=None, light_scale=1.0: torch.roll(m.albedo, (-5, -7), (2, 3)),
                          zero, CameraField(n, 0), torch.tensor(0.0), torch.tensor(0.0), region=term)
     assert float(detached(x, 0, 5, 7)[0]["region"]) > 10 * max(base, 1e-4)
+
+
+def test_best_init_starts_from_the_lowest_loss_candidate(tile_G, tile_target):
+    """``init="best"`` scores w_avg and the random candidates with the capture's objective, exposure matched,
+    and starts from the lowest: with no steps the final maps are that start, scored as it was scored."""
+    kw = dict(pattern=tile_target.pattern, generator=tile_G, size=SIZE, renderer="builtin", progress=False,
+              seed=4, coarse=0, camera_field=0, band_weight=0.0)
+    res = opt.capture(tile_target.photo, "tile", init="best", init_candidates=5, steps=0, **kw)
+    sel = res.final["init_selection"]
+    assert sel["candidates"] == 6 and len(sel["losses"]) == len(sel["light_scales"]) == 6
+    assert sel["chosen"] == min(range(6), key=sel["losses"].__getitem__) and len(set(sel["losses"])) > 1
+    assert res.final["total"] == pytest.approx(sel["losses"][sel["chosen"]], rel=1e-4)
+    assert res.light_scale == pytest.approx(sel["light_scales"][sel["chosen"]], rel=1e-4)
+    assert any(e.startswith("init best: candidate") for e in res.events)
+    # the exposure match: the chosen start's render has the photo's mean linear luminance
+    lum = lambda x: float((0.2126 * x[:, 0] + 0.7152 * x[:, 1] + 0.0722 * x[:, 2]).mean())  # noqa: E731
+    assert lum(res.render.clamp(0, 1)) == pytest.approx(lum(tile_target.photo.clamp(0, 1) ** 2.2), rel=0.02)
+    # deterministic in the seed; w_avg (candidate 0) is what init="mean" starts from
+    again = opt.capture(tile_target.photo, "tile", init="best", init_candidates=5, steps=0, **kw)
+    assert again.final["init_selection"] == sel
+    mean = opt.capture(tile_target.photo, "tile", init="mean", steps=0, light_scale=sel["light_scales"][0], **kw)
+    assert mean.final["total"] == pytest.approx(sel["losses"][0], rel=1e-4) and "init_selection" not in mean.final
+    for bad in (0, 257, 2.5):
+        with pytest.raises(ValueError, match="init_candidates"):
+            opt.capture(tile_target.photo, "tile", init="best", init_candidates=bad, steps=0, **kw)

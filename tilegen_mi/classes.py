@@ -33,8 +33,11 @@ class MaterialClass:
         metallic: the class has a metallic map (6 channels instead of 5).
         height_scale_512: per-pixel normal intensity at 512² pixels per tile; at ``res`` pixels the intensity
             is ``height_scale_512 * res / 512`` (the same relief over fewer pixels is steeper per pixel).
-        capture_init: latent initialisation of a capture (``"mean"``, ``"random"`` or ``"embed"``), as in the
-            reference projector.
+        capture_init: latent initialisation of a capture (``"mean"``, ``"random"``, ``"embed"`` or ``"best"``):
+            the reference projector's, except tile's ``"best"`` (docs/capture.md, "Starting from the best of
+            several latents").
+        capture_region_weight: weight of a one-photo capture's region term when a pattern is given (0 = off;
+            tile 0.1, measured on the real brick photos in docs/capture.md).
         height_init_ratio: initial capture normal intensity relative to the generator's training intensity.
         embed_target: flat neutral material fitted by ``capture_init="embed"``: albedo, roughness and
             metallic (``None`` for dielectrics).
@@ -51,6 +54,7 @@ class MaterialClass:
     height_scale_512: float
     capture_init: str
     height_init_ratio: float
+    capture_region_weight: float = 0.0
     embed_target: dict = field(default_factory=dict)
     augment: dict = field(default_factory=dict)
     feature_scale_128: float = 1.0
@@ -76,8 +80,8 @@ class MaterialClass:
 
 CLASS_TABLE: dict = {
     "tile": MaterialClass(
-        "tile", conditional=True, metallic=False, height_scale_512=10.0, capture_init="mean",
-        height_init_ratio=2.0, embed_target={"albedo": 0.5, "roughness": 0.5, "metallic": None},
+        "tile", conditional=True, metallic=False, height_scale_512=10.0, capture_init="best",
+        height_init_ratio=2.0, capture_region_weight=0.1, embed_target={"albedo": 0.5, "roughness": 0.5, "metallic": None},
         augment={"hue": 0.05, "power": (0.9, 1.1), "rotate": False}, feature_scale_128=3.0),
     "leather": MaterialClass(
         "leather", conditional=True, metallic=False, height_scale_512=5.0, capture_init="random",

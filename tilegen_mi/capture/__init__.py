@@ -4,7 +4,8 @@
 * :mod:`.inputs` — photo/pattern files to checked tensors (:func:`load_inputs`), the pattern-size rule.
 * :mod:`.params` — the two parametrisations: the generator's W+ and noise, or per-pixel maps.
 * :mod:`.losses` — the capture loss (style + 0.1 x L1 of 16x16 downsamples).
-* :mod:`.loop` — :func:`capture` (the optimisation), the embed initialisation, :func:`periodicity_error`.
+* :mod:`.start` — the starting latent (``--init``: w_avg, a random latent, the embedding fit, the best of several).
+* :mod:`.loop` — :func:`capture` (the optimisation), :func:`periodicity_error`.
 * :mod:`.target` — photo-like targets rendered from procedural materials.
 * :mod:`.report` — loss plot, ``report.html`` and the capture folder.
 * :mod:`.cli` — ``tilegen capture``.
@@ -16,11 +17,11 @@ import importlib
 # public name -> module (loaded on first use: the capture loop pulls in the generator and the renderers)
 _PUBLIC = {
     "CaptureOptions": "options", "CaptureResult": "options", "METHODS": "options", "INITS": "options",
-    "RENDERERS": "options", "CLASS_INIT": "options",
+    "RENDERERS": "options", "CLASS_INIT": "options", "CLASS_REGION_WEIGHT": "options",
     "load_inputs": "inputs", "check_inputs": "inputs", "pattern_multiple": "inputs",
     "CaptureLoss": "losses",
-    "capture": "loop", "embed_neutral": "loop", "initial_height_scale": "loop",
-    "initial_ws": "loop", "make_renderer": "loop", "periodicity_error": "loop",
+    "capture": "loop", "embed_neutral": "start", "initial_height_scale": "loop",
+    "initial_ws": "start", "select_start": "start", "make_renderer": "loop", "periodicity_error": "loop",
 }
 
 __all__ = sorted(_PUBLIC)

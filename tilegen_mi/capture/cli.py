@@ -18,12 +18,12 @@ from ..checks import check_threads
 from ..classes import CLASSES
 from ..system.cpu import PRECISIONS
 from .multi import EXPOSURES
-from .options import CLASS_INIT, INITS, METHODS, OUTPUTS, REFINE_LR, REFINE_MULTI, RENDERERS, CaptureOptions
+from .options import CLASS_INIT, CLASS_REGION_WEIGHT, INITS, METHODS, OUTPUTS, REFINE_LR, REFINE_MULTI, RENDERERS, CaptureOptions
 from .pipeline import CaptureJob, run_capture
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
-_FROM_ARGS = ("method", "init", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed",
+_FROM_ARGS = ("method", "init", "init_candidates", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed",
               "extractor", "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_lr", "refine_weight", "output",
               "precision", "camera_field", "band_weight", "region_weight", "threads")
 
@@ -56,7 +56,11 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
                         f"pixel-aligned L1 loss (the baseline); pixel-style: per-pixel maps with the GAN "
                         f"method's style loss (default {d.method})")
     p.add_argument("--init", choices=INITS, default=d.init,
-                   help=f"latent initialisation (default per class: {init_help})")
+                   help=f"latent initialisation: mean (w_avg), random (one mapped z), embed (fitted to a flat "
+                        f"neutral material), best (the lowest capture loss of w_avg and --init-candidates random "
+                        f"latents) (default per class: {init_help})")
+    p.add_argument("--init-candidates", type=int, default=d.init_candidates,
+                   help=f"random latents that --init best scores besides w_avg (default {d.init_candidates})")
     p.add_argument("--steps", type=int, default=d.steps, help=f"optimisation steps (default {d.steps})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate (default {d.lr})")
     p.add_argument("--size", type=int, default=d.size,
@@ -115,7 +119,8 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--region-weight", type=float, default=d.region_weight,
                    help=f"weight of a term that matches the mean colours of the pattern's faces and of the rest "
                         f"(bricks and grout) to the photo's, the pattern aligned to the photo once; one photo with "
-                        f"a pattern (default {d.region_weight:g}: off)")
+                        f"a pattern; 0 = off (default per class: "
+                        f"{', '.join(f'{c} {w:g}' for c, w in CLASS_REGION_WEIGHT.items())})")
     p.add_argument("--export", default=None, metavar="FORMATS",
                    help="also export the material (gltf | mtlx | usd | mitsuba | all, or a comma list) into OUT/export/")
 

@@ -4,8 +4,9 @@ baseline, the maps themselves) so that the rendered material matches the photo.
 Variables (GAN method, ``method="gan"``):
 
 * ``ws`` (1, num_ws, w_dim): the W+ style vectors, initialised by ``init``:
-  ``mean`` (the generator's ``w_avg``), ``random`` (one mapped random z) or ``embed`` (W fitted to a flat
-  neutral material: albedo 0.5, roughness 0.5 — metal: roughness 0.3, metallic 0.9 — and a flat normal);
+  ``mean`` (the generator's ``w_avg``), ``random`` (one mapped random z), ``embed`` (W fitted to a flat
+  neutral material: albedo 0.5, roughness 0.5 — metal: roughness 0.3, metallic 0.9 — and a flat normal) or
+  ``best`` (the lowest loss of ``w_avg`` and several random latents), see :mod:`.start`;
 * every noise map of the generator (N(0, 1) initialisation);
 * ``log(height_scale)``: the height-to-normal intensity, initialised at the class value;
 * ``log(light_scale)``: the flash intensity multiplier, initialised at 1;
@@ -65,7 +66,6 @@ import time
 from typing import Any, Callable, Optional
 
 import torch
-import torch.nn.functional as F
 
 from ..classes import CONDITIONAL_CLASSES, get_class
 from ..errors import CaptureDiverged, InputError
@@ -78,11 +78,12 @@ from ..system.cpu import resolve_precision
 from ..tiling import boundary_band
 from .inputs import check_inputs
 from .losses import CaptureLoss, RegionLoss, pixel_loss
-from .options import FINAL_SPP, CLASS_INIT, REFINE_LR, REFINE_MULTI, CaptureOptions, CaptureResult
+from .options import FINAL_SPP, CLASS_INIT, CLASS_REGION_WEIGHT, REFINE_LR, REFINE_MULTI, CaptureOptions, CaptureResult
 from .params import CameraField, CoarseToFine, GanParams, PixelParams, prepare_generator
 from .stage import Objective, Stage
+from .start import initial_ws, select_start
 
-__all__ = ["capture", "embed_neutral", "initial_height_scale", "initial_ws", "make_renderer",
+__all__ = ["capture", "initial_height_scale", "make_renderer",
            "periodicity_error"]
 
 
@@ -132,65 +133,6 @@ def periodicity_error(G, latent: dict, pattern: Optional[torch.Tensor] = None) -
         pat2 = None if pattern is None else pattern.repeat(1, 1, 2, 2)
         x2 = G.synthesis(ws, pat2, tiled_in, size=2 * m, phase=phase)
     return float((x2 - x.repeat(1, 1, 2, 2)).abs().max())
-
-
-def embed_neutral(G, cls: str, pattern: Optional[torch.Tensor], steps: int = 300, lr: float = 0.02,
-                  seed: int = 0, precision: str = "fp32") -> torch.Tensor:
-    """Fit W (one w broadcast to all layers, then W+) so that G renders a flat neutral material.
-
-    Works at the generator's training resolution (the top-left training-size window of the pattern for
-    conditional models) with fixed noise. Target: the class's ``embed_target`` (albedo 0.5, roughness 0.5;
-    metal: 0.3 and metallic 0.9) and a flat normal (height gradients 0). ``precision="bf16"`` runs the
-    generator under bfloat16 autocast (the loss stays float32). Returns (1, num_ws, w_dim), detached.
-    """
-    res = G.cfg.res
-    pat = None
-    if G.cfg.conditional:
-        if pattern is None:
-            raise InputError("embed initialisation of a conditional generator needs the pattern")
-        pat = pattern[..., :res, :res] if pattern.shape[-1] >= res else resize(pattern, res, "bilinear")
-    gen = torch.Generator().manual_seed(int(seed) + 7)
-    noise = G.make_noise(1, res, generator=gen)
-    w0 = G.w_avg.detach().clone()
-    if float(w0.abs().sum()) == 0.0:
-        w0 = G.mean_w(n=2048, seed=seed)
-    ws = w0.view(1, 1, -1).repeat(1, G.num_ws, 1).requires_grad_(True)
-    tgt = get_class(cls).embed_target
-    opt = torch.optim.Adam([ws], lr=lr)
-    for _ in range(int(steps)):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
-            x = G.synthesis(ws, pat, noise, size=res)
-        x = x.float()
-        loss = F.mse_loss(x[:, :3], torch.full_like(x[:, :3], tgt["albedo"]))
-        loss = loss + F.mse_loss(x[:, 4:5], torch.full_like(x[:, 4:5], tgt["roughness"]))
-        h = x[:, 3:4]
-        gx = torch.roll(h, 1, 3) - torch.roll(h, -1, 3)
-        gy = torch.roll(h, 1, 2) - torch.roll(h, -1, 2)
-        loss = loss + (gx ** 2 + gy ** 2).mean() * float(G.cfg.height_scale) ** 2
-        if x.shape[1] > 5 and tgt["metallic"] is not None:
-            loss = loss + F.mse_loss(x[:, 5:6], torch.full_like(x[:, 5:6], tgt["metallic"]))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    return ws.detach()
-
-
-def initial_ws(G, cls: str, pattern: Optional[torch.Tensor], init: str, gen: torch.Generator,
-               options: CaptureOptions, events: list) -> torch.Tensor:
-    """The starting W+ (1, num_ws, w_dim) for ``init``: ``mean`` (``w_avg``), ``random`` (one mapped z drawn
-    from ``gen``) or ``embed`` (:func:`embed_neutral`)."""
-    if init == "mean":
-        w = G.w_avg.detach().clone()
-        if float(w.abs().sum()) == 0.0:  # an untrained / freshly built model has no running mean
-            w = G.mean_w(n=2048, seed=options.seed)
-            events.append("w_avg is zero (untrained model): using the mean of 2048 mapped z")
-        return w.view(1, 1, -1).repeat(1, G.num_ws, 1)
-    if init == "random":
-        z = torch.randn(1, G.z_dim, generator=gen).to(G.w_avg.device)
-        with torch.no_grad():
-            return G.mapping_forward(z, update_w_avg=False)
-    return embed_neutral(G, cls, pattern, steps=options.embed_steps, lr=options.lr, seed=options.seed,
-                         precision=options.precision)
 
 
 def _check_generator(G, cls: str, conditional: bool) -> None:
@@ -247,7 +189,10 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     several = views is not None and len(views.views) > 1
     refine = options.refine if options.refine is not None else (round(REFINE_MULTI * options.steps) if several
                                                                  else 0)
+    region_given = options.region_weight is not None  # a class default is applied where it can be, silently
+    region_weight = options.region_weight if region_given else CLASS_REGION_WEIGHT[cls]
     options = dataclasses.replace(options, init=init if options.method == "gan" else None,
+                                  region_weight=region_weight,
                                   refine=refine if options.method == "gan" else 0,
                                   refine_lr=options.refine_lr if options.refine_lr is not None else
                                   REFINE_LR[options.output],
@@ -299,12 +244,21 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         region = RegionLoss(target, pattern, options.region_weight)
         events.append(f"region term: the pattern aligned to the photo at shift {region.shift} (correlation "
                       f"{region.correlation:+.2f})")
-    elif options.region_weight:
+    elif options.region_weight and region_given:
         events.append("region_weight ignored: the region term needs one photo and a pattern, and a style-loss "
                       "method")
     objective = Objective(cls, n, renderer, loss_fn, field, log_h, log_l, band_weight, region=region)
     stage = Stage(objective, options, m, aligned=aligned, events=events, callback=callback)
     coarse = _coarse_schedule(options, objective, target, extractor, own_renderer)
+    selection = None
+    if G is not None and init == "best":
+        selection = select_start(params, coarse[1] if coarse else objective,
+                                 views.targets if views is not None else target, options.init_candidates,
+                                 options.seed)
+        events.append(f"init best: candidate {selection['chosen']} of {selection['candidates']} (0 = w_avg), "
+                      f"loss {selection['losses'][selection['chosen']]:.4f} against {selection['losses'][0]:.4f} "
+                      f"for w_avg")
+        t_init = time.perf_counter()
 
     # ---- optimisation ------------------------------------------------------------------------------
     stage.run(options.method, options.steps, params.maps, params.tensors() + scales + field.tensors(), options.lr,
@@ -332,6 +286,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     if not math.isfinite(final["total"]):
         raise CaptureDiverged("capture produced a non-finite final render; try a smaller --lr")
     final["coarse"] = {"steps": coarse[0] if coarse else 0, "render_size": coarse[1].n if coarse else n}
+    if selection is not None:
+        final["init_selection"] = selection
     if region is not None:
         final["region_term"] = {"weight": region.weight, "photo_shift": region.shift,
                                 "correlation": round(region.correlation, 4),

@@ -15,11 +15,13 @@ from ..maps.material import Material
 from .losses import L1_WEIGHT
 from ..system.cpu import check_precision
 
-__all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT", "OUTPUTS",
-           "REFINE_MULTI", "REFINE_LR", "COARSE", "FINAL_SPP"]
+__all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT", "CLASS_REGION_WEIGHT", "OUTPUTS",
+           "REFINE_MULTI", "REFINE_LR", "COARSE", "FINAL_SPP", "INIT_CANDIDATES"]
 
 METHODS = ("gan", "pixel", "pixel-style")
-INITS = ("mean", "random", "embed")
+INITS = ("mean", "random", "embed", "best")
+#: latent candidates scored by ``init="best"`` besides ``w_avg`` (see ``CaptureOptions.init_candidates``)
+INIT_CANDIDATES = 16
 RENDERERS = ("mitsuba", "builtin")
 #: what the refinement registers the maps to: ``tileable`` (the torus, exact periodicity) or ``aligned`` (the
 #: sample in the photos, pixel for pixel; need not tile)
@@ -39,6 +41,8 @@ FINAL_SPP = 4
 COARSE = 0.5
 #: Initialisation per class in the reference projector (from :data:`tilegen_mi.classes.CLASS_TABLE`).
 CLASS_INIT = {c: m.capture_init for c, m in CLASS_TABLE.items()}
+#: Region-term weight per class for one photo with a pattern (from :data:`tilegen_mi.classes.CLASS_TABLE`).
+CLASS_REGION_WEIGHT = {c: m.capture_region_weight for c, m in CLASS_TABLE.items()}
 
 
 @dataclass
@@ -49,7 +53,10 @@ class CaptureOptions:
         method: ``"gan"`` (W+N latent of the class generator), ``"pixel"`` (the fair per-pixel baseline:
             maps fitted with a pixel-aligned L1 loss, no translations) or ``"pixel-style"`` (per-pixel maps
             with the GAN method's style loss and translations).
-        init: ``"mean"``, ``"random"`` or ``"embed"``; ``None`` = the class default (:data:`CLASS_INIT`).
+        init: ``"mean"``, ``"random"``, ``"embed"`` or ``"best"`` (the best-scoring of ``w_avg`` and
+            ``init_candidates`` mapped random z, see :func:`~tilegen_mi.capture.start.select_start`); ``None`` =
+            the class default (:data:`CLASS_INIT`).
+        init_candidates: random latents ``init="best"`` scores besides ``w_avg`` (16).
         steps: Adam steps (500).
         lr: Adam learning rate (0.02).
         size: capture resolution N: the photo is resized to N x N and rendered at N x N.
@@ -99,7 +106,8 @@ class CaptureOptions:
             looks like. Style-loss methods only.
         region_weight: weight of the :class:`~tilegen_mi.capture.losses.RegionLoss` (the mean colours of the
             pattern's faces and of the rest, render against photo, the pattern aligned to the photo once); one
-            photo with a pattern, style-loss methods; 0 = off.
+            photo with a pattern, style-loss methods; 0 = off; ``None`` = the class default
+            (:data:`CLASS_REGION_WEIGHT`: tile 0.1, the others off).
         refine: steps of the per-pixel refinement after the GAN stage (0 = none; ``None``: :data:`REFINE_MULTI`
             x ``steps`` with several photos, 0 with one).
         refine_lr: Adam learning rate of the refinement (on the maps' logits); ``None``: :data:`REFINE_LR` of
@@ -113,6 +121,7 @@ class CaptureOptions:
 
     method: str = "gan"
     init: Optional[str] = None
+    init_candidates: int = INIT_CANDIDATES
     steps: int = 500
     lr: float = 0.02
     size: int = 256
@@ -139,7 +148,7 @@ class CaptureOptions:
     camera_field: Optional[int] = None
     camera_field_limit: float = 0.7
     band_weight: float = 0.1
-    region_weight: float = 0.0
+    region_weight: Optional[float] = None
     refine: Optional[int] = None
     refine_lr: Optional[float] = None
     refine_weight: float = 0.1
@@ -156,6 +165,9 @@ class CaptureOptions:
             raise InputError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.init is not None and self.init not in INITS:
             raise InputError(f"init must be one of {INITS}, got {self.init!r}")
+        if not (isinstance(self.init_candidates, int) and 1 <= self.init_candidates <= 256):
+            raise InputError(f"init_candidates (--init-candidates) must be a whole number from 1 to 256, got "
+                             f"{self.init_candidates!r}")
         if self.steps < 0:
             raise InputError(f"steps must be >= 0, got {self.steps}")
         if not (isinstance(self.spp, int) and 1 <= self.spp <= 65536):
@@ -191,7 +203,9 @@ class CaptureOptions:
             raise InputError(f"camera_field_limit must be positive, got {self.camera_field_limit}")
         for name in ("band_weight", "refine_weight", "region_weight"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
+            if v is None and name == "region_weight":
+                continue
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InputError(f"{name} must be a finite number >= 0, got {v}")
         if self.refine is not None and self.refine < 0:
             raise InputError(f"refine must be >= 0 steps, got {self.refine}")
