@@ -30,6 +30,10 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   outside the data's range (e.g. contrast-normalised filter energies of an almost black image) cannot
   dominate the cubic kernel. ``kid_*_floor`` is procedural vs
   procedural (two disjoint seed sets): the value a perfect generator would reach at this sample size.
+* ``real_contrast`` (tile; with ``--kid-only`` only under ``--real-contrast``): for each real tile photo with
+  a pattern, the fraction of 16 random draws with that pattern at 256² whose flash render keeps the photo's
+  brick/grout contrast as gate item (2) counts it (:func:`real_contrast_coverage`); a capture starts from
+  one of the prior's draws.
 * ``big`` (tile): a 1024² material from a 16x16-tiled held-out pattern, with a seam check: the mean
   |difference| across the wrap-around seam and across every 64-px internal boundary divided by the mean
   interior neighbour difference, next to the same ratios of the procedural material drawn for that
@@ -114,6 +118,40 @@ def shift_errors(G, pats: torch.Tensor, seed: int) -> dict:
         errs_s.append(float((torch.roll(x, (ky, kx), (2, 3)) - y).abs().max()))
     return {"l_shift": float(f"{sum(errs) / len(errs):.3g}"), "l_shift_max": float(f"{max(errs):.3g}"),
             "l_shift_stride_maxabs": float(f"{max(errs_s):.3g}")}
+
+
+def real_contrast_coverage(G, n_z: int = 16, size: int = 256) -> dict:
+    """How often the tile prior draws each real photo's brick/grout contrast by itself.
+
+    For every tile photo of ``../shared/data/photos/manifest.json`` with a pattern (its first), ``n_z`` random
+    latents are generated with that pattern at ``size`` px, rendered under the flash (built-in renderer) and
+    checked like gate item (2): the mean luminance inside / outside the pattern (aligned by the strongest
+    |correlation|) on the same side of 1 as the photo's and within x1.5 (:func:`contrast_kept`). A capture
+    starts from one of the prior's draws, so a prior that rarely draws the photo's layout the right way round
+    (light bricks in dark grout where the photo has dark bricks in light mortar) leaves the capture little to
+    start from. ``coverage`` is the mean kept fraction over the photos, ``below_one`` the fraction of all
+    draws with bricks darker than grout. Returns ``{"skipped": reason}`` without the photos."""
+    from tilegen_mi.capture.validate import contrast_kept, pattern_contrast
+    from tilegen_mi.maps.images import load_pattern, load_photo
+    from tilegen_mi.render.builtin import render_flash
+
+    photos = ROOT.parent / "shared" / "data" / "photos"
+    if not (photos / "manifest.json").is_file():
+        return {"skipped": "../shared/data/photos absent"}
+    entries = [e for e in json.loads((photos / "manifest.json").read_text())["photos"]
+               if e["class"] == "tile" and e.get("patterns")]
+    per_photo, draws = {}, []
+    for e in entries:
+        photo = load_photo(photos / e["photo"], size=size)
+        pat = (load_pattern(photos / e["patterns"][0], size=size) > 0.5).float()
+        cp = pattern_contrast(photo, pat)["contrast"]
+        cs = [pattern_contrast(tonemap(render_flash(G.to_material(gen_maps(G, 7000 + j, pat)[0]))), pat)["contrast"]
+              for j in range(n_z)]
+        draws += cs
+        per_photo[Path(e["photo"]).stem] = {"photo": round(cp, 3), "kept": sum(contrast_kept(cp, c) for c in cs) / n_z}
+    return {"coverage": round(sum(v["kept"] for v in per_photo.values()) / len(per_photo), 4),
+            "below_one": round(sum(c < 1 for c in draws) / len(draws), 4), "photos": len(per_photo), "n_z": n_z,
+            "size": size, "per_photo": per_photo}
 
 
 def heldout_items(cls: str, res: int, n: int, base: int = HELD_OUT, feature_scale: float = 1.0):
@@ -282,7 +320,7 @@ def _feature_scale(cls: str, res: int, capture_scale: bool, feature_scale: float
 
 def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0,
              res: int | None = None, capture_scale: bool = False, kid_only: bool = False,
-             feature_scale: float | None = None) -> dict:
+             feature_scale: float | None = None, real_contrast: bool = False) -> dict:
     """Metrics of one model. ``res``: evaluation resolution (default the model's training resolution; the
     generators are fully convolutional). ``capture_scale``: held-out data drawn at the class's capture-scale
     feature size for ``res`` (:meth:`tilegen_mi.classes.MaterialClass.feature_scale_at`), the scale that
@@ -330,6 +368,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         result[f"kid_{fname}_trimmed10"] = rob["trimmed"]
         result[f"kid_{fname}_floor_trimmed10"] = rob_floor["trimmed"]
         result[f"kid_{fname}_halves_std"] = rob["halves_std"]
+    if cls == "tile" and (real_contrast or not kid_only):
+        result["real_contrast"] = real_contrast_coverage(G)
     if kid_only:
         result["eval_seconds"] = round(time.time() - t0, 1)
         return result
@@ -463,6 +503,9 @@ def main(argv=None) -> int:
     ap.add_argument("--feature-scale", type=float, default=None,
                     help="held-out data at this feature scale (overrides --capture-scale)")
     ap.add_argument("--kid-only", action="store_true", help="only the KID numbers")
+    ap.add_argument("--real-contrast", action="store_true",
+                    help="tile: also with --kid-only, how often the prior draws each real photo's brick/grout "
+                         "contrast (needs ../shared)")
     ap.add_argument("--sheet-with-data", action="store_true",
                     help="the sheet shows each pattern's held-out procedural material before its samples")
     args = ap.parse_args(argv)
@@ -479,7 +522,8 @@ def main(argv=None) -> int:
     results = {}
     for c in classes:
         r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big, res=args.res,
-                     capture_scale=args.capture_scale, kid_only=args.kid_only, feature_scale=args.feature_scale)
+                     capture_scale=args.capture_scale, kid_only=args.kid_only, feature_scale=args.feature_scale,
+                     real_contrast=args.real_contrast)
         big = r.pop("_big_maps", None)
         if big is not None and args.save_big:
             from tilegen_mi.maps.io import save_material
