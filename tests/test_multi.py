@@ -179,3 +179,25 @@ def test_pattern_contrast_finds_the_shift_and_the_ratio():
     inv = pattern_contrast(1.0 - img, pat)  # dark bricks, light grout: contrast below 1, same shift
     assert inv["shift"] == [3, -5] and inv["contrast"] < 1
     assert contrast_kept(0.66, 0.5) and not contrast_kept(0.66, 1.93) and not contrast_kept(2.0, 3.5)
+
+
+def test_multi_photo_tile_capture_starts_from_the_best_latent_scored_over_every_photo(one_thread):
+    """The tile default (best-of start) scores each candidate against all photos; the region term, a one-photo
+    term, stays off without a notice."""
+    from tilegen_mi.capture.multi import capture_multi
+    from tilegen_mi.data import sample_material
+    from tilegen_mi.nets import GeneratorConfig, TileGenerator
+
+    torch.manual_seed(0)
+    G = TileGenerator(GeneratorConfig(res=32, start_res=8, enc_bottom=4, z_dim=16, w_dim=16, map_layers=2,
+                                      channel_base=256, channel_max=16, conditional=True, out_channels=5,
+                                      material_class="tile", height_scale=0.6)).eval()
+    m, pat = sample_material("tile", 5, res=32)
+    with torch.no_grad():
+        photos = tonemap(RectifiedRenderer(VIEWS[:2])(m))
+    res = capture_multi(photos, VIEWS[:2], "tile", pattern=pat, generator=G, size=32, steps=0, refine=0,
+                        renderer="builtin", progress=False, init_candidates=3)
+    sel = res.final["init_selection"]
+    assert sel["candidates"] == 4 and sel["chosen"] == min(range(4), key=sel["losses"].__getitem__)
+    assert res.final["total"] == pytest.approx(sel["losses"][sel["chosen"]], rel=1e-3)
+    assert "region_term" not in res.final and not any("region_weight ignored" in e for e in res.events)
