@@ -47,7 +47,7 @@ from tilegen_mi.capture.multi import capture_multi
 from tilegen_mi.capture.validate import compare_images
 from tilegen_mi.capture.views import View
 from tilegen_mi.data import sample_material
-from tilegen_mi.maps.color import tonemap
+from tilegen_mi.maps.color import luminance, tonemap
 from tilegen_mi.maps.material import Material
 from tilegen_mi.render.builtin import PLANE_SIZE, render_flash
 from tilegen_mi.render.rectified import RectifiedMitsubaRenderer
@@ -115,13 +115,9 @@ def simple_fit(photos, views, metallic: bool = True, steps: int = SIMPLE_STEPS, 
     return mat, nrm, (lambda vs: render(mat, nrm, vs)), per
 
 
-def _lum(a):
-    return 0.2126 * a[:, 0] + 0.7152 * a[:, 1] + 0.0722 * a[:, 2]
-
-
 def map_errors(est, gt) -> dict:
     re, rg = est.roughness, gt.roughness
-    ae, ag = _lum(est.albedo), _lum(gt.albedo)
+    ae, ag = luminance(est.albedo), luminance(gt.albedo)
     return {"rough_mean_err": float((re.mean() - rg.mean()).abs()), "rough_std_err": float((re.std() - rg.std()).abs()),
             "albedo_mean_err": float((ae.mean() - ag.mean()).abs()), "albedo_std_err": float((ae.std() - ag.std()).abs())}
 

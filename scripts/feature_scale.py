@@ -31,6 +31,7 @@ import torch.nn.functional as F
 
 from tilegen_mi.classes import CLASSES
 from tilegen_mi.maps import load_pattern, load_photo
+from tilegen_mi.maps.color import luminance
 from tilegen_mi.render import render_flash
 
 PHOTOS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "photos"
@@ -69,10 +70,6 @@ def brick_size(pattern: torch.Tensor, periodic: bool) -> dict:
     v = [r for r in v if r >= 2]
     h = [r for r in h if r >= 2]
     return {"brick_h": statistics.median(v) if v else None, "brick_w": statistics.median(h) if h else None}
-
-
-def luminance(img: torch.Tensor) -> torch.Tensor:
-    return (0.2126 * img[:, 0] + 0.7152 * img[:, 1] + 0.0722 * img[:, 2])[:, None]
 
 
 def _blur(x: torch.Tensor, s: float) -> torch.Tensor:

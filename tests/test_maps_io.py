@@ -12,7 +12,7 @@ from PIL import Image
 from tilegen_mi.maps import Material
 from tilegen_mi.maps import io as mio
 from tilegen_mi.maps import exr, images, png
-from tilegen_mi.maps.color import linear_to_srgb
+from tilegen_mi.maps.color import linear_to_srgb, luminance
 
 torch.set_num_threads(1)
 
@@ -398,3 +398,17 @@ def test_real_photo_loads(photos_dir):
     x = images.load_photo(photos_dir / entry["photo"], size=64)
     assert x.shape == (1, 3, 64, 64) and 0.0 <= float(x.min()) and float(x.max()) <= 1.0
     assert float(x.std()) > 0.01
+
+
+def test_luminance_is_linear_grey_preserving_and_checks_shape():
+    g = torch.Generator().manual_seed(0)
+    a, b = torch.rand(2, 3, 5, 7, generator=g), torch.rand(2, 3, 5, 7, generator=g)
+    assert luminance(a).shape == (2, 1, 5, 7)
+    assert torch.allclose(luminance(2 * a + b), 2 * luminance(a) + luminance(b), atol=1e-6)
+    grey = torch.rand(2, 1, 5, 7, generator=g)
+    assert torch.allclose(luminance(grey.expand(-1, 3, -1, -1)), grey, atol=1e-6)
+    green = torch.zeros(1, 3, 1, 1)
+    green[:, 1] = 1
+    assert float(luminance(green)) == pytest.approx(0.7152)
+    with pytest.raises(ValueError, match=r"\(B, 3, H, W\)"):
+        luminance(torch.zeros(3, 4, 4))

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import torch
 
+from .maps.color import luminance
+
 __all__ = ["seam_ratio", "channel_seam_ratios", "block_seam_ratios", "seam_score", "band_amplitudes",
            "boundary_band"]
-
-_LUMA = (0.2126, 0.7152, 0.0722)
 
 
 def seam_ratio(x: torch.Tensor) -> float:
@@ -33,7 +33,7 @@ def band_amplitudes(x: torch.Tensor) -> torch.Tensor:
     Returns:
         (B, 2) tensor: (along x, along y).
     """
-    lum = (x * x.new_tensor(_LUMA).view(1, 3, 1, 1)).sum(1) if x.shape[1] == 3 else x.mean(1)
+    lum = luminance(x)[:, 0] if x.shape[1] == 3 else x.mean(1)
     h, w = lum.shape[-2:]
     ang_x = 2 * torch.pi * torch.arange(w, dtype=lum.dtype, device=lum.device) / w
     ang_y = 2 * torch.pi * torch.arange(h, dtype=lum.dtype, device=lum.device) / h

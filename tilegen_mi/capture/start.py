@@ -19,6 +19,7 @@ import torch.nn.functional as F
 
 from ..classes import get_class
 from ..errors import InputError
+from ..maps.color import luminance
 from ..maps.resample import resize
 from .options import CaptureOptions
 from .params import GanParams
@@ -109,14 +110,14 @@ def select_start(params: GanParams, objective: Objective, target: torch.Tensor, 
         for _ in range(int(candidates)):
             z = torch.randn(1, G.z_dim, generator=gen).to(params.ws.device)
             starts.append(G.mapping_forward(z, update_w_avg=False))
-        photo_lum = float(_luminance(target.float().clamp(0, 1) ** 2.2).mean())
+        photo_lum = float(luminance(target.float().clamp(0, 1) ** 2.2).mean())
         losses, gains = [], []
         for w in starts:
             params.ws.data.copy_(w)
             x = params.maps(full=True)
             objective.log_l.data.zero_()
             _, img = objective(x, seed)
-            gain = photo_lum / max(float(_luminance(img.clamp(0, 1)).mean()), 1e-6)
+            gain = photo_lum / max(float(luminance(img.clamp(0, 1)).mean()), 1e-6)
             objective.log_l.data.fill_(math.log(gain))
             losses.append(float(objective(x, seed)[0]["total"].sum()))
             gains.append(gain)
@@ -125,7 +126,3 @@ def select_start(params: GanParams, objective: Objective, target: torch.Tensor, 
     objective.log_l.data.fill_(math.log(gains[k]))
     return {"candidates": len(starts), "chosen": k, "losses": [round(v, 5) for v in losses],
             "light_scales": [round(v, 4) for v in gains]}
-
-
-def _luminance(img: torch.Tensor) -> torch.Tensor:
-    return 0.2126 * img[:, 0] + 0.7152 * img[:, 1] + 0.0722 * img[:, 2]

@@ -26,6 +26,7 @@ from typing import Optional
 import torch
 
 from ..errors import InputError
+from ..maps.color import luminance
 from ..maps.material import Material
 
 
@@ -182,7 +183,7 @@ def highlight_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None)
         falloff = flash_falloff(h)
     if falloff.shape[-2:] != (h, w):
         falloff = torch.nn.functional.interpolate(falloff, size=(h, w), mode="bilinear", align_corners=False)
-    lum = (albedo.detach() * torch.tensor([0.2126, 0.7152, 0.0722]).view(1, 3, 1, 1)).sum(1).flatten()
+    lum = luminance(albedo.detach()).flatten()
     f = falloff.detach().flatten()
     lum = lum - lum.mean()
     f = f - f.mean()

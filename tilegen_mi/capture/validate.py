@@ -29,7 +29,7 @@ from typing import Optional
 import torch
 
 from ..errors import InputError, InputFileNotFound
-from ..maps.color import tonemap
+from ..maps.color import luminance, tonemap
 from ..maps.resample import resize
 from ..output import OutputFolder
 
@@ -37,20 +37,16 @@ __all__ = ["validate", "compare_images", "highlight_centre", "pattern_contrast",
            "add_arguments", "run"]
 
 
-def _lum(img: torch.Tensor) -> torch.Tensor:
-    return (0.2126 * img[:, 0] + 0.7152 * img[:, 1] + 0.0722 * img[:, 2])[:, None]
-
-
 def highlight_centre(img: torch.Tensor, plane_size: float = 4.0, top: float = 0.02) -> tuple[float, float, float]:
     """(x, y, peak) of a display image's highlight: centroid (plane units) of the brightest ``top`` fraction
     of its 32x32 luminance, and the maximum of the 16x16 luminance."""
-    small = resize(_lum(img.float()), 32, "bilinear")[0, 0]
+    small = resize(luminance(img.float()), 32, "bilinear")[0, 0]
     thr = torch.quantile(small.flatten(), 1.0 - top)
     w = (small >= thr).float() * small
     ys, xs = torch.meshgrid(torch.arange(32.0), torch.arange(32.0), indexing="ij")
     cx = float((w * xs).sum() / w.sum().clamp_min(1e-12))
     cy = float((w * ys).sum() / w.sum().clamp_min(1e-12))
-    peak = float(resize(_lum(img.float()), 16, "bilinear").max())
+    peak = float(resize(luminance(img.float()), 16, "bilinear").max())
     return ((cx + 0.5) / 32 - 0.5) * plane_size, -((cy + 0.5) / 32 - 0.5) * plane_size, peak
 
 
@@ -65,7 +61,7 @@ def pattern_contrast(img: torch.Tensor, pattern: torch.Tensor) -> dict:
     Returns:
         ``{"contrast": inside / outside, "inside", "outside", "shift": [dy, dx], "correlation"}``.
     """
-    lum = _lum(img.detach().float())[0, 0]
+    lum = luminance(img.detach().float())[0, 0]
     q, shift, c = align_pattern(img, pattern)
     inside, outside = float(lum[q].mean()), float(lum[~q].mean())
     return {"contrast": inside / max(outside, 1e-6), "inside": inside, "outside": outside, "shift": shift,
@@ -80,7 +76,7 @@ def align_pattern(img: torch.Tensor, pattern: torch.Tensor) -> tuple[torch.Tenso
     ``mask`` is the (N, N) bool map of the faces, ``[dy, dx]`` the shift (wrapped to [-N/2, N/2]) and
     ``correlation`` the normalised correlation at it.
     """
-    lum = _lum(img.detach().float())[0, 0]
+    lum = luminance(img.detach().float())[0, 0]
     n = lum.shape[-1]
     p = (resize(pattern.detach().float(), n, "bilinear")[0, 0] > 0.5).float()
     a, b = lum - lum.mean(), p - p.mean()

@@ -16,6 +16,17 @@ def linear_to_srgb(x):
     return lib.where(x <= 0.0031308, x * 12.92, 1.055 * x ** (1 / 2.4) - 0.055)
 
 
+#: Rec. 709 / sRGB luminance weights of linear RGB.
+LUMA = (0.2126, 0.7152, 0.0722)
+
+
+def luminance(x):
+    """Luminance (B, 1, H, W) of linear RGB images (B, 3, H, W), Rec. 709 weights (torch)."""
+    if x.ndim != 4 or x.shape[1] != 3:
+        raise ValueError(f"luminance expects (B, 3, H, W) RGB images, got shape {tuple(x.shape)}")
+    return (x * x.new_tensor(LUMA).view(1, 3, 1, 1)).sum(1, keepdim=True)
+
+
 def tonemap(x, gamma: float = 2.2):
     """Linear radiance -> display [0, 1]: clamp then pure gamma (the paper's convention, gamma 2.2)."""
     lib = _lib(x)
