@@ -8,9 +8,9 @@ PKG = Path(__file__).resolve().parents[1] / "tilegen_mi"
 
 #: top-level module or subpackage -> layer; a module may import only from its own layer or below.
 LAYERS = {
-    "errors": 0, "system": 0, "classes": 0, "periodic": 0, "tiling": 0, "atomic": 0, "checks": 0, "jsonio": 0,
+    "errors": 0, "system": 0, "classes": 0, "periodic": 0, "atomic": 0, "checks": 0, "jsonio": 0,
     "output": 0, "paths": 0, "progress": 0, "shapes": 0,
-    "maps": 1,
+    "maps": 1, "tiling": 1,
     "render": 2, "nets": 2,
     "features": 3, "sheets": 3,
     "data": 4,
