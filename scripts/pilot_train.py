@@ -37,6 +37,8 @@ CONFIGS = {
     "cb2048_res128_lr5e4": ("state", ["--lr", "0.0005"]),
     # ... or at four times the R1 weight (0.0002 * 128^2 / 8 = 0.41 -> 1.64), the discriminator held smoother
     "cb2048_res128_g1.6": ("state", ["--r1-gamma", "1.6384"]),
+    # ... or with one noise strength per feature channel (each layer's strength copied to its channels)
+    "cb2048_res128_nc": ("state", ["--noise-per-channel"]),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
     # 64² crops of the same feature size in pixels as the 128² capture-scale data (tile: feature scale 3)
     "cb1024_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "1024", "--batch", "16"]),

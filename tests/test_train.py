@@ -367,3 +367,45 @@ def test_committed_state_is_compact_finite_and_resumable(cls):
     if not path.is_file():
         pytest.skip(f"no committed state for {cls}")
     _check_state(path, cls, 15)
+
+
+def test_resume_switches_noise_to_per_channel_keeping_the_maps(tmp_path):
+    """--noise-per-channel on resume: each layer's noise strength (and its Adam moments) is copied to every
+    channel, the generator computes the same maps, and the channels then learn apart; there is no way back."""
+    from tilegen_mi.errors import InputError
+    from tilegen_mi.training.options import resolve_options
+    from tilegen_mi.training.trainer import Trainer
+
+    opts = _opts("tile")
+    _, out = _run(tmp_path, "layer", opts, 3)
+    t, meta = load_tensors(out / "checkpoint.safetensors")
+    for k in [k for k in t if k.endswith("noise.weight")]:
+        t[k] = t[k] + 0.05  # make the copied strengths matter
+    bank = _stand_in_bank(opts)
+    per_layer = Trainer(opts.copy(), bank)
+    per_layer.load_state(t, meta)
+    o2 = opts.copy()
+    o2.noise_per_channel = True
+    per_channel = Trainer(o2, bank)
+    per_channel.load_state(t, meta)
+    for a, b in zip(per_layer.G_ema.convs, per_channel.G_ema.convs):
+        assert a.noise.weight.ndim == 0 and b.noise.weight.shape == b.bias.shape
+        assert torch.equal(b.noise.weight, a.noise.weight.expand_as(b.noise.weight))
+    g = torch.Generator().manual_seed(0)
+    z = torch.randn(2, per_layer.G.z_dim, generator=g)
+    pat = bank.patterns[:2].float()
+    noise = per_layer.G.make_noise(2, generator=g)
+    with torch.no_grad():
+        ref = per_layer.G_ema(z, pat, noise=noise)
+        assert torch.allclose(per_channel.G_ema(z, pat, noise=noise), ref, atol=1e-6)
+        assert not torch.allclose(per_layer.G_ema(z, pat, noise=[0 * n for n in noise]), ref, atol=1e-4)
+    per_channel.step()
+    w = per_channel.G.convs[-1].noise.weight.detach()
+    assert float(w.max() - w.min()) > 0  # the channels learn apart
+    args = argparse.Namespace(material_class="tile", out=str(out), resume=True, data=None, procedural=True,
+                              from_state=None, **{k: None for k in COMMAND_LINE})
+    o = resolve_options(argparse.Namespace(**{**vars(args), "noise_per_channel": True}))
+    assert o.noise_per_channel and o.recipe_changes[-1] == {"options": {"noise_per_channel": True}}
+    T.train(o, out, resume=True, max_iters=4, quiet=True)
+    with pytest.raises(InputError, match="cannot go back to one per layer"):
+        resolve_options(argparse.Namespace(**{**vars(args), "noise_per_channel": False}))

@@ -67,6 +67,8 @@ class GeneratorConfig(ConfigDict):
             the network and shift the result back (see :meth:`TileGenerator.pattern_phase`), which makes
             the generator exactly equivariant to *every* integer shift, not only to multiples of the
             encoder stride. Noise maps are then full-resolution fields, subsampled per layer.
+        noise_per_channel: one learned noise strength per feature channel of each conv (StyleGAN) instead
+            of one per layer (StyleGAN2); off in models trained before the option existed.
     """
 
     res: int = 64
@@ -83,6 +85,7 @@ class GeneratorConfig(ConfigDict):
     material_class: Optional[str] = None
     height_scale: float = 10.0
     phase_align: bool = True
+    noise_per_channel: bool = False
 
     def channels(self, r: int) -> int:
         return int(min(self.channel_max, max(8, self.channel_base // r)))
@@ -196,8 +199,8 @@ class TileGenerator(nn.Module):
         r = cfg.start_res
         for _ in range(cfg.n_up):
             cin, cout = cfg.channels(r), cfg.channels(2 * r)
-            self.convs.append(StyledConv(cin, cout, cfg.w_dim, upsample=True))
-            self.convs.append(StyledConv(cout, cout, cfg.w_dim))
+            self.convs.append(StyledConv(cin, cout, cfg.w_dim, upsample=True, noise_per_channel=cfg.noise_per_channel))
+            self.convs.append(StyledConv(cout, cout, cfg.w_dim, noise_per_channel=cfg.noise_per_channel))
             self.to_maps.append(ToMaps(cout, cfg.out_channels, cfg.w_dim))
             r *= 2
         self.num_ws = 2 * cfg.n_up + 1

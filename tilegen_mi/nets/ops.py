@@ -202,11 +202,13 @@ class ModulatedConv2d(nn.Module):
 
 
 class NoiseInjection(nn.Module):
-    """Adds ``weight * noise`` with one learned scalar weight initialised to 0."""
+    """Adds ``weight * noise`` (noise (B, 1, H, W), shared by the channels), the learned weight initialised to 0:
+    one scalar for the layer (StyleGAN2), or with ``channels`` one strength per feature channel (StyleGAN), so
+    the layer can put grain into some features (e.g. those that make the height map) and keep it out of others."""
 
-    def __init__(self):
+    def __init__(self, channels: int | None = None):
         super().__init__()
-        self.weight = nn.Parameter(torch.zeros(()))
+        self.weight = nn.Parameter(torch.zeros(()) if channels is None else torch.zeros(channels))
 
     def forward(self, x: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
         if noise is None:
@@ -214,16 +216,18 @@ class NoiseInjection(nn.Module):
         if noise.shape[-2:] != x.shape[-2:]:
             raise ValueError(f"noise map of size {tuple(noise.shape[-2:])} does not match features "
                              f"{tuple(x.shape[-2:])}; use make_noise(batch, size) for the output size")
-        return x + self.weight * noise
+        w = self.weight if self.weight.ndim == 0 else self.weight.view(1, -1, 1, 1)
+        return x + w * noise
 
 
 class StyledConv(nn.Module):
-    """Modulated 3x3 conv (optionally upsampling) + noise + bias + leaky ReLU."""
+    """Modulated 3x3 conv (optionally upsampling) + noise (strength per layer, or per channel with
+    ``noise_per_channel``) + bias + leaky ReLU."""
 
-    def __init__(self, in_ch: int, out_ch: int, w_dim: int, upsample: bool = False):
+    def __init__(self, in_ch: int, out_ch: int, w_dim: int, upsample: bool = False, noise_per_channel: bool = False):
         super().__init__()
         self.conv = ModulatedConv2d(in_ch, out_ch, 3, w_dim, demodulate=True, upsample=upsample)
-        self.noise = NoiseInjection()
+        self.noise = NoiseInjection(out_ch if noise_per_channel else None)
         self.bias = nn.Parameter(torch.zeros(out_ch))
 
     def forward(self, x, w, noise=None):

@@ -42,6 +42,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-phase-align", dest="phase_align", action="store_const", const=False,
                    help="conditional models: train the network without phase alignment, so equivariance to "
                         "non-multiples of the encoder stride comes from the L_shift loss alone")
+    noise = p.add_mutually_exclusive_group()
+    noise.add_argument("--noise-per-channel", dest="noise_per_channel", action="store_const", const=True,
+                       help="one learned noise strength per feature channel of each conv instead of one per layer "
+                            "(also on --resume: each layer's strength is copied to its channels)")
+    noise.add_argument("--noise-per-layer", dest="noise_per_channel", action="store_const", const=False,
+                       help="one noise strength per layer (the default)")
     p.add_argument("--cache-size", type=int, help=f"number of training items held in memory {_d('cache_size')}")
     p.add_argument("--seed", type=int, help=f"random seed {_d('seed')}")
     p.add_argument("--snap-min", type=float, help=f"minutes between checkpoints/sample sheets {_d('snap_min')}")

@@ -58,6 +58,8 @@ class TrainingOptions:
     device: str = "auto"             # auto (CUDA when available, else CPU), cpu, cuda:0, ...
     mismatch_weight: float = 0.0     # conditional models: matching-aware D term (0 = off)
     phase_align: bool = True         # conditional models: phase-aligned generator (L_shift identically 0)
+    noise_per_channel: bool = False  # one noise strength per feature channel instead of one per layer; may
+    #                                  be switched on when resuming (each layer's strength is copied to its channels)
     feature_scale: Optional[float] = None  # procedural data: features this many times larger in pixels;
     #                                  None: the class value at this res (capture-scale features, see classes.py)
     feature_scale_jitter: float = 1.3  # procedural data: per-item scale feature_scale * jitter**u, u in [-1, 1]
@@ -163,9 +165,9 @@ RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "de
 #: an AMX CPU does not continue in emulated bf16 on an AVX2 one; ``minutes`` limits one invocation, so a
 #: state saved by a time-boxed run does not stop the next one after the same time)
 RESUME_MACHINE = ("precision", "minutes")
-# loss weights may also be changed on resume; the run then follows the new recipe from that iteration on
-# (recorded in options.json under recipe_changes)
-RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight")
+# loss weights may also be changed on resume, and per-channel noise switched on; the run then follows the new
+# recipe from that iteration on (recorded in options.json under recipe_changes)
+RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel")
 
 
 def default(name: str):
@@ -238,6 +240,9 @@ def resolve_options(args) -> TrainingOptions:
                     setattr(opts, k, default(k))
         # a changed loss weight or learning rate applies from the resumed iteration on, from a run or a state
         changes = {k: given[k] for k in RESUME_RECIPE if k in given and given[k] != getattr(opts, k)}
+        if changes.get("noise_per_channel") is False:
+            raise InputError(f"{out} has one noise strength per channel; it cannot go back to one per layer: "
+                             f"resume without --noise-per-layer")
         if changes:
             for k, v in changes.items():
                 setattr(opts, k, v)

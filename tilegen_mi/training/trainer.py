@@ -51,7 +51,7 @@ def build_models(opts: TrainingOptions, height_scale: float):
         channel_base=opts.channel_base, channel_max=opts.channel_max,
         spatial_latent=0 if opts.conditional else opts.spatial_latent,
         material_class=opts.material_class, height_scale=float(height_scale),
-        phase_align=bool(opts.phase_align))
+        phase_align=bool(opts.phase_align), noise_per_channel=bool(opts.noise_per_channel))
     dcfg = DiscriminatorConfig(res=opts.res, in_channels=opts.out_channels + int(opts.conditional),
                                channel_base=opts.channel_base, channel_max=opts.channel_max)
     return TileGenerator(gcfg), TileDiscriminator(dcfg)
@@ -296,6 +296,7 @@ class Trainer:
 
     def load_state(self, t: dict, meta: dict):
         """Restore models, optimisers, RNG and progress from checkpoint tensors and metadata."""
+        t = self._widen_noise(t)
         self.G.load_state_dict(unprefixed("G", t))
         self.G_ema.load_state_dict(unprefixed("G_ema", t))
         self.D.load_state_dict(unprefixed("D", t))
@@ -309,6 +310,17 @@ class Trainer:
             grp["lr"] = self.opts.lr * self.lazy_ratio
         for ch in self.opts.recipe_changes:
             ch.setdefault("iteration", self.it)
+
+    def _widen_noise(self, t: dict) -> dict:
+        """A state saved with one noise strength per layer, resumed with ``noise_per_channel``: each layer's
+        strength and its Adam moments are copied to every channel, so the generator computes the same maps."""
+        t = dict(t)
+        for i, (name, p) in enumerate(self.G.named_parameters()):
+            if name.endswith("noise.weight") and p.ndim == 1:
+                for key in (f"G.{name}", f"G_ema.{name}", f"optG.{i}.exp_avg", f"optG.{i}.exp_avg_sq"):
+                    if key in t and t[key].ndim == 0:
+                        t[key] = t[key].expand(p.shape).clone()
+        return t
 
     def sample_sheet(self, path: Path, n: int | None = None):
         """PNG grid of the EMA generator on fixed latents: one row per sample, the columns of
