@@ -409,3 +409,25 @@ def test_resume_switches_noise_to_per_channel_keeping_the_maps(tmp_path):
     T.train(o, out, resume=True, max_iters=4, quiet=True)
     with pytest.raises(InputError, match="cannot go back to one per layer"):
         resolve_options(argparse.Namespace(**{**vars(args), "noise_per_channel": False}))
+
+
+def test_discriminator_tells_script_swaps_parts_of_the_samples(tmp_path, capsys):
+    """scripts/discriminator_tells.py: a record per state, deterministic, a figure, a one-line error."""
+    import sys
+
+    from tilegen_mi.training.state import export_state
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import discriminator_tells as dt
+
+    _, out = _run(tmp_path, "run", _opts("tile"), 2)
+    path = export_state(out, tmp_path / "s.safetensors")
+    rec, real, fake, pats = dt.tells(path, 8, batch=4)
+    assert rec["kimg"] > 0 and {"swap_albedo", "swap_height", "swap_roughness", "swap_height_detail",
+                                "swap_height_layout"} <= set(rec)
+    assert len(rec["noise"]) == len(load_generator(out / "G_ema.safetensors")[0].convs)
+    assert fake.shape == real.shape and pats.shape[0] == 8 and 0 <= float(fake.min()) <= float(fake.max()) <= 1
+    assert rec == dt.tells(path, 8, batch=4)[0]  # deterministic
+    assert dt.main([str(path), "--n", "4", "--figure", str(tmp_path / "f.png")]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["n"] == 4 and (tmp_path / "f.png").is_file()
+    assert dt.main([str(tmp_path / "missing.safetensors")]) == 2

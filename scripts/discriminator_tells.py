@@ -1,0 +1,156 @@
+"""What gives a generator's samples away to its own discriminator: prints JSON, one record per training state.
+
+For each compact training state (``tilegen train --export-state``) or full checkpoint: the discriminator's mean
+logit on fresh procedural items (``real``; not the training bank, seed 777777) and on the EMA generator's
+samples for the same patterns (``fake``), then on samples with one part replaced by the data's:
+
+* ``swap_albedo`` / ``swap_height`` / ``swap_roughness`` (/ ``swap_metallic``): that whole map;
+* ``swap_height_detail``: the data's fine detail (the height minus its 3x3 box mean) on the sample's coarse height;
+* ``swap_height_layout``: the data's coarse height under the sample's fine detail.
+
+``recovered_*`` is the share of the real-fake gap that the swap closes (1: the swapped sample scores like the
+data). ``noise``: per conv, the noise strength(s) and their size relative to the features they are added to
+(std of the feature map; noise is N(0, 1)). ``--figure PNG``: for the first state, data and samples side by
+side (height, its 3x3 detail, roughness), four patterns.
+
+    python scripts/discriminator_tells.py tilegen_mi/weights/resume/pilot/tile_cb2048_res128_g1.6.safetensors
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from tilegen_mi.data import ProceduralDataset
+from tilegen_mi.errors import InputError
+from tilegen_mi.nets.checkpoint import load_tensors
+from tilegen_mi.training.options import TrainingOptions
+from tilegen_mi.training.state import STATE_FORMAT, load_state_file
+from tilegen_mi.training.trainer import build_models
+
+FRESH_SEED = 777777
+
+
+def load_models(path: Path):
+    """(G_ema, D, metadata) of a compact state or a full checkpoint."""
+    _, meta = load_tensors(path)
+    t, meta = load_state_file(path) if meta.get("format") == STATE_FORMAT else load_tensors(path)
+    if "options" not in meta:
+        raise InputError(f"{path}: not a training state or checkpoint; pass a file written by tilegen train")
+    opts = TrainingOptions.from_json(meta["options"], str(path))
+    G, D = build_models(opts, meta["G_config"]["height_scale"])
+    G.load_state_dict({k[6:]: v for k, v in t.items() if k.startswith("G_ema.")})
+    D.load_state_dict({k[2:]: v for k, v in t.items() if k.startswith("D.")})
+    return G.eval().requires_grad_(False), D.eval().requires_grad_(False), meta, opts
+
+
+def fresh_items(opts: TrainingOptions, n: int):
+    fs = float(opts.feature_scale or 1.0)
+    ds = ProceduralDataset(opts.material_class, opts.res, n, FRESH_SEED, augment=True, feature_scale=fs,
+                           feature_scale_jitter=float(opts.feature_scale_jitter))
+    items = [ds[i] for i in range(n)]
+    maps = torch.stack([torch.as_tensor(d["maps"]).float() for d in items]).clamp(0, 1)
+    pats = torch.stack([torch.as_tensor(d["pattern"]).float() for d in items]).clamp(0, 1) if opts.conditional else None
+    return maps, pats
+
+
+def box_mean(x: torch.Tensor, k: int = 3) -> torch.Tensor:
+    return F.avg_pool2d(F.pad(x, (k // 2,) * 4, mode="circular"), k, stride=1)
+
+
+def noise_use(G, pats, n: int = 4) -> list:
+    """Per conv: noise strength(s) and max |strength| / feature std."""
+    feats = {}
+    hooks = [c.noise.register_forward_hook(lambda m, i, o, k=k: feats.__setitem__(k, float(i[0].std())))
+             for k, c in enumerate(G.convs)]
+    g = torch.Generator().manual_seed(11)
+    G(torch.randn(n, G.z_dim, generator=g), None if pats is None else pats[:n], noise=G.make_noise(n, generator=g))
+    for h in hooks:
+        h.remove()
+    out = []
+    for k, c in enumerate(G.convs):
+        w = c.noise.weight.detach().flatten()
+        out.append({"conv": k, "strength_maxabs": round(float(w.abs().max()), 5),
+                    "strength_mean": round(float(w.mean()), 5), "relative_to_features": round(float(w.abs().max()) / max(feats[k], 1e-8), 4)})
+    return out
+
+
+def tells(path: Path, n: int, batch: int = 32) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    G, D, meta, opts = load_models(path)
+    real, pats = fresh_items(opts, n)
+    g = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        fake = torch.cat([G(torch.randn(min(batch, n - i), G.z_dim, generator=g),
+                            None if pats is None else pats[i:i + batch],
+                            noise=G.make_noise(min(batch, n - i), generator=g)) for i in range(0, n, batch)])
+
+        def score(x):
+            return float(torch.cat([D(x[i:i + batch], None if pats is None else pats[i:i + batch]).float().flatten()
+                                    for i in range(0, n, batch)]).mean())
+
+        rec = {"state": str(path), "kimg": round(float(meta["kimg"]), 3), "n": n, "real": round(score(real), 4),
+               "fake": round(score(fake), 4)}
+        parts = {"albedo": slice(0, 3), "height": slice(3, 4), "roughness": slice(4, 5)}
+        if real.shape[1] > 5:
+            parts["metallic"] = slice(5, 6)
+        swapped = {}
+        for name, sl in parts.items():
+            x = fake.clone()
+            x[:, sl] = real[:, sl]
+            swapped[name] = score(x)
+        fh, rh = fake[:, 3:4], real[:, 3:4]
+        for name, h in (("height_detail", box_mean(fh) + rh - box_mean(rh)), ("height_layout", box_mean(rh) + fh - box_mean(fh))):
+            x = fake.clone()
+            x[:, 3:4] = h.clamp(0, 1)
+            swapped[name] = score(x)
+        gap = rec["real"] - rec["fake"]
+        for name, v in swapped.items():
+            rec[f"swap_{name}"] = round(v, 4)
+            rec[f"recovered_{name}"] = round((v - rec["fake"]) / gap, 3) if abs(gap) > 1e-6 else None
+        rec["noise"] = noise_use(G, pats)
+    return rec, real, fake, pats
+
+
+def figure(path: Path, real: torch.Tensor, fake: torch.Tensor, rows: int = 4) -> None:
+    """Columns: data height, sample height, data 3x3 detail, sample 3x3 detail, data roughness, sample roughness."""
+    from tilegen_mi.maps.images import save_image
+
+    out = []
+    for i in range(min(rows, real.shape[0])):
+        hr, hf = real[i:i + 1, 3:4], fake[i:i + 1, 3:4]
+        dr, df = hr - box_mean(hr), hf - box_mean(hf)
+        s = 4 * float(dr.std()) + 1e-6
+        out.append(torch.cat([hr, hf, (dr / s + 0.5).clamp(0, 1), (df / s + 0.5).clamp(0, 1),
+                              real[i:i + 1, 4:5], fake[i:i + 1, 4:5]], 3))
+    img = torch.cat(out, 2)[0]
+    save_image(path, img.repeat_interleave(2, 1).repeat_interleave(2, 2))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("states", nargs="+", type=Path, help="compact training states or full checkpoints")
+    ap.add_argument("--n", type=int, default=256, help="items and samples per state")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--figure", type=Path, default=None, help="PNG of data vs samples for the first state")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    try:
+        for k, path in enumerate(args.states):
+            if not path.is_file():
+                raise InputError(f"{path}: no such file; pass a compact state (tilegen train --export-state)")
+            rec, real, fake, _ = tells(path, args.n)
+            if k == 0 and args.figure:
+                figure(args.figure, real, fake)
+            print(json.dumps(rec), flush=True)
+    except InputError as e:
+        print(f"discriminator_tells: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
