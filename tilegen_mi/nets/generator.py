@@ -67,8 +67,7 @@ class GeneratorConfig(ConfigDict):
             the network and shift the result back (see :meth:`TileGenerator.pattern_phase`), which makes
             the generator exactly equivariant to *every* integer shift, not only to multiples of the
             encoder stride. Noise maps are then full-resolution fields, subsampled per layer.
-        noise_per_channel: one learned noise strength per feature channel of each conv (StyleGAN) instead
-            of one per layer (StyleGAN2); off in models trained before the option existed.
+        noise_per_channel: one noise strength per feature channel of each conv, not one per layer (StyleGAN2).
     """
 
     res: int = 64
@@ -198,9 +197,9 @@ class TileGenerator(nn.Module):
         self.to_maps = nn.ModuleList()
         r = cfg.start_res
         for _ in range(cfg.n_up):
-            cin, cout = cfg.channels(r), cfg.channels(2 * r)
-            self.convs.append(StyledConv(cin, cout, cfg.w_dim, upsample=True, noise_per_channel=cfg.noise_per_channel))
-            self.convs.append(StyledConv(cout, cout, cfg.w_dim, noise_per_channel=cfg.noise_per_channel))
+            cin, cout, npc = cfg.channels(r), cfg.channels(2 * r), cfg.noise_per_channel
+            self.convs.append(StyledConv(cin, cout, cfg.w_dim, upsample=True, noise_per_channel=npc))
+            self.convs.append(StyledConv(cout, cout, cfg.w_dim, noise_per_channel=npc))
             self.to_maps.append(ToMaps(cout, cfg.out_channels, cfg.w_dim))
             r *= 2
         self.num_ws = 2 * cfg.n_up + 1
