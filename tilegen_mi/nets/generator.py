@@ -40,8 +40,7 @@ from typing import Optional, Sequence
 import torch
 import torch.nn as nn
 
-from .ops import (CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps,
-                  upsample2x)
+from .ops import CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps, upsample2x
 from .phase import align_inputs, broadcast_phase, canonical_phase, roll_each, unalign
 from ..errors import InputError
 from ..periodic import shift_periodic
