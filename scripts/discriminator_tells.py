@@ -29,7 +29,8 @@ from tilegen_mi.data import ProceduralDataset
 from tilegen_mi.errors import InputError
 from tilegen_mi.nets.checkpoint import load_tensors
 from tilegen_mi.training.options import TrainingOptions
-from tilegen_mi.training.state import STATE_FORMAT, load_state_file
+from tilegen_mi.training.bank import MapBank
+from tilegen_mi.training.state import load_state_file
 from tilegen_mi.training.trainer import build_models
 
 FRESH_SEED = 777777
@@ -37,8 +38,10 @@ FRESH_SEED = 777777
 
 def load_models(path: Path):
     """(G_ema, D, metadata) of a compact state or a full checkpoint."""
-    _, meta = load_tensors(path)
-    t, meta = load_state_file(path) if meta.get("format") == STATE_FORMAT else load_tensors(path)
+    try:
+        t, meta = load_state_file(path)
+    except InputError:  # not a compact state: a full checkpoint
+        t, meta = load_tensors(path)
     if "options" not in meta:
         raise InputError(f"{path}: not a training state or checkpoint; pass a file written by tilegen train")
     opts = TrainingOptions.from_json(meta["options"], str(path))
@@ -52,10 +55,8 @@ def fresh_items(opts: TrainingOptions, n: int):
     fs = float(opts.feature_scale or 1.0)
     ds = ProceduralDataset(opts.material_class, opts.res, n, FRESH_SEED, augment=True, feature_scale=fs,
                            feature_scale_jitter=float(opts.feature_scale_jitter))
-    items = [ds[i] for i in range(n)]
-    maps = torch.stack([torch.as_tensor(d["maps"]).float() for d in items]).clamp(0, 1)
-    pats = torch.stack([torch.as_tensor(d["pattern"]).float() for d in items]).clamp(0, 1) if opts.conditional else None
-    return maps, pats
+    bank = MapBank.from_items((ds[i] for i in range(n)), n, "fresh procedural items", bool(opts.conditional))
+    return bank.maps.float(), None if bank.patterns is None else bank.patterns.float()
 
 
 def box_mean(x: torch.Tensor, k: int = 3) -> torch.Tensor:
