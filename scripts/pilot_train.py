@@ -40,6 +40,9 @@ CONFIGS = {
     # ... or with one noise strength per feature channel (each layer's strength copied to its channels)
     "cb2048_res128_nc": ("state", ["--noise-per-channel"]),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
+    # the recipe of the first model through the gate (tile, 68 kimg), started fresh for the next class
+    "cb2048_res128_nc_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
+                                         "--noise-per-channel"]),
     # 64² crops of the same feature size in pixels as the 128² capture-scale data (tile: feature scale 3)
     "cb1024_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "1024", "--batch", "16"]),
     "cb2048_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "2048", "--batch", "16"]),
