@@ -135,6 +135,8 @@ def pilot_config(name: str, args, out: Path) -> list[dict]:
                 cmd += ["--from-state", str(args.from_state)]
         elif has_run:
             cmd.append("--resume")
+        elif args.from_state:  # a fresh configuration continued elsewhere from its compact state
+            cmd += ["--resume", "--from-state", str(args.from_state)]
         else:
             cmd += create
         t0 = time.time()
@@ -190,7 +192,8 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, from {', '.join(CONFIGS)}")
     ap.add_argument("--from-state", type=Path, default=None,
                     help="compact state that 'state' configurations start from (default: the class's committed "
-                         "state, tilegen_mi/weights/resume/CLASS.safetensors)")
+                         "state, tilegen_mi/weights/resume/CLASS.safetensors); a 'fresh' configuration without "
+                         "its run folder continues from it instead of starting anew")
     ap.add_argument("--budget", type=float, default=40.0, help="training CPU-minutes per configuration")
     ap.add_argument("--segment", type=float, default=5.0, help="wall minutes per training segment")
     ap.add_argument("--precision", default="auto")

@@ -65,8 +65,8 @@ def test_tiled_equals_untiled_tiny(request, which):
 
 def test_tiled_equals_untiled_shipped_tile():
     G = _shipped("tile")
-    assert tiled.receptive_radius(G) == 81 and tiled.default_margin(G) == 96
-    d = _max_diff(G, (320, 256), [128, 96], b=1)
+    assert tiled.receptive_radius(G) == 161 and tiled.default_margin(G) == 192
+    d = _max_diff(G, (448, 320), [256, 192], b=1)
     assert max(d) <= 1e-5, d
 
 
@@ -119,6 +119,8 @@ def test_receptive_radius_is_exact(request, which):
     G = _shipped(which) if which in ("tile", "stone") else request.getfixturevalue(which)
     r = tiled.receptive_radius(G)
     h = 256
+    while h < 2 * r + 64:  # the rows reached across the wrap-around and the input's own footprint stay apart
+        h *= 2
     ws, pattern, noise = _inputs(G, 1, (h, h))
     if G.phase_aligned:  # the network reads full-resolution fields at its layer stride
         noise = [n[..., ::f, ::f] for n, f in zip(noise, G.layer_noise_strides())]

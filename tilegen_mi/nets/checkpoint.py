@@ -252,8 +252,8 @@ def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | N
                      expect_class: str | None = None) -> Path:
     """Copy a run's EMA generator into a shippable generator file (default ``weights_dir()/<class>``).
 
-    Reads ``RUN/G_ema.safetensors`` (written with every checkpoint), re-saves it with its training
-    progress in the metadata and returns the written path.
+    Reads ``RUN/G_ema.safetensors`` (written with every checkpoint; ``run_dir`` may also name one generator
+    file, e.g. a snapshot), re-saves it with its training progress in the metadata and returns the written path.
     """
     import datetime
 
@@ -267,10 +267,13 @@ def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | N
             raise InputError(f"{run_dir}: generator has no material class; pass an output path")
         out_path = weights_dir() / f"{cls}.safetensors"
     training = meta.get("training", {})
-    extra = {"kimg": meta.get("kimg"), "iteration": meta.get("iteration"), "source_run": run_dir.name,
+    source = run_dir.name if run_dir.is_dir() else f"{run_dir.parent.name}/{run_dir.name}"  # a run or a snapshot
+    extra = {"kimg": meta.get("kimg"), "iteration": meta.get("iteration"), "source_run": source,
              "exported": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
              "training": {k: training.get(k) for k in ("res", "batch", "lr", "r1_gamma", "shift_weight",
-                                                       "ema_kimg", "cache_size", "seed", "procedural", "data")}}
+                                                       "ema_kimg", "cache_size", "seed", "procedural", "data", "r1_every",
+                                                       "feature_scale", "feature_scale_jitter", "recipe_changes")
+                          if k in training}}
     save_generator(out_path, G, extra)
     return Path(out_path)
 

@@ -78,8 +78,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="do not train: write RUN_DIR's latest checkpoint in compact form (float16 weights, "
                         "bfloat16 Adam states) to FILE (default tilegen_mi/weights/resume/CLASS.safetensors) and exit")
     p.add_argument("--export", nargs="?", const="", metavar="FILE",
-                   help="do not train: copy RUN_DIR's EMA generator to FILE (default "
-                        "tilegen_mi/weights/CLASS.safetensors, the shipped model) and exit")
+                   help="do not train: copy RUN_DIR's EMA generator (or the generator file given as --out, e.g. a "
+                        "snapshot) to FILE (default tilegen_mi/weights/CLASS.safetensors, the shipped model) and exit")
 
 
 def run(args) -> int:
