@@ -22,6 +22,12 @@ repository) and is checked for:
   by the circular shift of strongest correlation) and whether the re-render keeps it (same side of 1, within
   x1.5: :func:`~tilegen_mi.capture.validate.contrast_kept`).
 
+``--baseline FILE`` (an earlier ``--json`` output of this script, e.g. the shipped model's, which the prior's
+gate records once) compares every capture with the baseline's capture of the same photo: the ratio of the style
+distances, the change of |highlight leakage| and whether the baseline kept the contrast; per class, the ratios of
+the means and the gate's verdict for classes without a pattern (``within_10pct``: style distance and |leakage|
+means at most 1.1x the baseline's) or with one (``contrast_kept`` on every photo).
+
 ``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
 render, maps; no photo pixels) for the first ``--sheet-count`` captures of each class.
 
@@ -30,6 +36,8 @@ Usage::
     python scripts/capture_real.py --json                         # all photos, 128 px, 150 steps
     python scripts/capture_real.py --classes tile --max-per-class 2 --steps 500 --size 256
     python scripts/capture_real.py --sheets docs --sheet-count 1 --generator-dir runs
+    python scripts/capture_real.py --classes stone --size 256 --steps 500 --generator CANDIDATE \
+        --baseline docs/bench/gate_stone_shipped.json --json
 """
 from __future__ import annotations
 
@@ -69,6 +77,35 @@ def pick_pattern(entry: dict, manifest: dict, index: int) -> str | None:
     return None
 
 
+def compare_to_baseline(result: dict, baseline: dict) -> dict:
+    """Add the comparison with ``baseline`` (an earlier result of this script) to ``result`` in place.
+
+    Rows match by photo; each matched row gets ``vs_baseline`` (style distance ratio, |leakage| change, the
+    baseline's ``contrast_kept``), each class summary ``vs_baseline`` (matched count, ratios of the means,
+    ``within_10pct`` and, with patterns, ``contrast_kept_all``). Returns ``result``."""
+    base = {r["photo"]: r for r in baseline.get("rows", []) if r.get("finished")}
+    for cls, summ in result["summary"].items():
+        pairs = [(r, base[r["photo"]]) for r in result["rows"]
+                 if r.get("class") == cls and r.get("finished") and r["photo"] in base]
+        for r, b in pairs:
+            r["vs_baseline"] = {"style_distance_ratio": round(r["style_distance"] / max(b["style_distance"], 1e-12), 4),
+                                "leakage_abs_change": round(abs(r["leakage"]) - abs(b["leakage"]), 4),
+                                "baseline_contrast_kept": b.get("contrast_kept")}
+        if not pairs:
+            summ["vs_baseline"] = {"matched": 0}
+            continue
+        mean = lambda xs: sum(xs) / len(xs)  # noqa: E731
+        sd = mean([r["style_distance"] for r, _ in pairs]) / max(mean([b["style_distance"] for _, b in pairs]), 1e-12)
+        lk = mean([abs(r["leakage"]) for r, _ in pairs]) / max(mean([abs(b["leakage"]) for _, b in pairs]), 1e-12)
+        out = {"matched": len(pairs), "style_distance_mean_ratio": round(sd, 4), "leakage_abs_mean_ratio": round(lk, 4),
+               "within_10pct": bool(sd <= 1.1 and lk <= 1.1)}
+        if any("contrast_kept" in r for r, _ in pairs):
+            out["contrast_kept_all"] = all(r.get("contrast_kept") for r, _ in pairs)
+            out["baseline_contrast_kept"] = sum(1 for _, b in pairs if b.get("contrast_kept"))
+        summ["vs_baseline"] = out
+    return result
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--photos", type=Path, default=PHOTOS)
@@ -94,8 +131,19 @@ def main(argv=None) -> int:
     ap.add_argument("--sheets", type=Path, default=None, help="write small report sheets here (e.g. docs)")
     ap.add_argument("--sheet-count", type=int, default=1, help="sheets per class")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="an earlier --json output of this script to compare every capture with (the gate)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    baseline = None
+    if args.baseline is not None:  # read before any capture: a bad file fails in a second, not after an hour
+        try:
+            baseline = json.loads(args.baseline.read_text())
+            baseline["rows"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            print(f"--baseline {args.baseline}: not a result of this script ({type(exc).__name__}); pass the "
+                  f"file an earlier `capture_real.py --json` printed", file=sys.stderr)
+            return 2
     torch.set_num_threads(args.threads)
 
     man_path = args.photos / "manifest.json"
@@ -212,6 +260,9 @@ def main(argv=None) -> int:
                            "init_candidates": d.init_candidates if args.init_candidates is None else args.init_candidates,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}
+    if baseline is not None:
+        compare_to_baseline(result, baseline)
+        result["baseline"] = str(args.baseline)
     if args.json:
         print(json.dumps(result, indent=1))
     else:

@@ -2,6 +2,7 @@
 import json
 import math
 import warnings
+from pathlib import Path
 
 import pytest
 import torch
@@ -591,3 +592,43 @@ def test_best_init_starts_from_the_lowest_loss_candidate(tile_G, tile_target):
     for bad in (0, 257, 2.5):
         with pytest.raises(ValueError, match="init_candidates"):
             opt.capture(tile_target.photo, "tile", init="best", init_candidates=bad, steps=0, **kw)
+
+
+def test_capture_real_compares_with_a_baseline(tmp_path, capsys):
+    """scripts/capture_real.py --baseline: per-photo ratios, the gate's verdict per class, one-line bad input."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import capture_real as cr
+
+    def row(photo, sd, leak, kept=None, cls="stone"):
+        r = {"class": cls, "photo": photo, "finished": True, "style_distance": sd, "leakage": leak}
+        if kept is not None:
+            r["contrast_kept"] = kept
+        return r
+
+    base = {"rows": [row("a", 0.010, 0.004), row("b", 0.002, -0.006), row("t", 0.005, 0.0, True, "tile")]}
+    res = {"summary": {"stone": {}, "tile": {}, "metal": {}},
+           "rows": [row("a", 0.011, -0.004), row("b", 0.002, 0.007), row("c", 0.5, 0.5),
+                    row("t", 0.004, 0.0, False, "tile")]}
+    cr.compare_to_baseline(res, base)
+    a = res["rows"][0]["vs_baseline"]
+    assert a["style_distance_ratio"] == pytest.approx(1.1) and a["leakage_abs_change"] == pytest.approx(0.0)
+    assert "vs_baseline" not in res["rows"][2]  # a photo the baseline did not capture is not compared
+    s = res["summary"]["stone"]["vs_baseline"]
+    assert s["matched"] == 2 and s["style_distance_mean_ratio"] == pytest.approx(0.013 / 0.012, abs=1e-4)
+    assert s["leakage_abs_mean_ratio"] == pytest.approx(1.1, abs=1e-4) and s["within_10pct"]
+    t = res["summary"]["tile"]["vs_baseline"]
+    assert t["contrast_kept_all"] is False and t["baseline_contrast_kept"] == 1
+    assert res["summary"]["metal"]["vs_baseline"] == {"matched": 0}
+    res["rows"][1]["style_distance"] = 0.004  # worse by more than 10 %: the verdict flips
+    assert not cr.compare_to_baseline(res, base)["summary"]["stone"]["vs_baseline"]["within_10pct"]
+
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert cr.main(["--baseline", str(bad), "--photos", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.json" in err[0] and "--json" in err[0]
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps(base))
+    assert cr.main(["--baseline", str(good), "--photos", str(tmp_path / "none")]) == 0  # no photos: skipped
