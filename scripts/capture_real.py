@@ -88,7 +88,8 @@ def compare_to_baseline(result: dict, baseline: dict) -> dict:
         pairs = [(r, base[r["photo"]]) for r in result["rows"]
                  if r.get("class") == cls and r.get("finished") and r["photo"] in base]
         for r, b in pairs:
-            r["vs_baseline"] = {"style_distance_ratio": round(r["style_distance"] / max(b["style_distance"], 1e-12), 4),
+            ratio = r["style_distance"] / max(b["style_distance"], 1e-12)
+            r["vs_baseline"] = {"style_distance_ratio": round(ratio, 4),
                                 "leakage_abs_change": round(abs(r["leakage"]) - abs(b["leakage"]), 4),
                                 "baseline_contrast_kept": b.get("contrast_kept")}
         if not pairs:

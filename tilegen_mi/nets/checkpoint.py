@@ -270,8 +270,8 @@ def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | N
     source = run_dir.name if run_dir.is_dir() else f"{run_dir.parent.name}/{run_dir.name}"  # a run or a snapshot
     extra = {"kimg": meta.get("kimg"), "iteration": meta.get("iteration"), "source_run": source,
              "exported": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-             "training": {k: training.get(k) for k in ("res", "batch", "lr", "r1_gamma", "shift_weight",
-                                                       "ema_kimg", "cache_size", "seed", "procedural", "data", "r1_every",
+             "training": {k: training.get(k) for k in ("res", "batch", "lr", "r1_gamma", "shift_weight", "ema_kimg",
+                                                       "cache_size", "seed", "procedural", "data", "r1_every",
                                                        "feature_scale", "feature_scale_jitter", "recipe_changes")
                           if k in training}}
     save_generator(out_path, G, extra)
