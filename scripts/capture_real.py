@@ -140,8 +140,9 @@ def main(argv=None) -> int:
     if args.baseline is not None:  # read before any capture: a bad file fails in a second, not after an hour
         try:
             baseline = json.loads(args.baseline.read_text())
-            baseline["rows"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            if not isinstance(baseline, dict) or not isinstance(baseline.get("rows"), list):
+                raise ValueError("no list of rows")
+        except (OSError, ValueError) as exc:
             print(f"--baseline {args.baseline}: not a result of this script ({type(exc).__name__}); pass the "
                   f"file an earlier `capture_real.py --json` printed", file=sys.stderr)
             return 2
