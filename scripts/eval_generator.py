@@ -449,7 +449,8 @@ def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: 
     """docs sample sheet: rows = [pattern,] albedo, height, roughness[, metallic], flash, 2x2 tiled flash.
 
     ``res`` / ``capture_scale`` / ``feature_scale`` as in :func:`evaluate`; ``with_data`` puts the held-out
-    procedural material of each pattern (the data at the same scale) in the row before that pattern's samples."""
+    procedural material of each pattern (the data at the same scale) in the row before that pattern's samples;
+    unconditional models alternate one held-out item and one sample per row pair."""
     from tilegen_mi.maps.material import Material
     from tilegen_mi.sheets import SAMPLE_COLUMNS, flash_display, material_columns
     from tilegen_mi.sheets import write_sheet as write_png_sheet
@@ -458,9 +459,9 @@ def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: 
     cls = G.cfg.material_class or name
     res = int(res or G.cfg.res)
     fs = _feature_scale(cls, res, capture_scale, feature_scale)
-    data, pats = heldout_items(cls, res, n_rows, HELD_OUT + 7, fs)
-    if pats is None:  # unconditional: as many independent samples as a conditional sheet has rows
+    if not G.cfg.conditional:  # as many independent samples as a conditional sheet has rows
         n_rows, n_z = n_rows * n_z, 1
+    data, pats = heldout_items(cls, res, n_rows, HELD_OUT + 7, fs)
     rows = []
 
     def row(mat, pat):
