@@ -30,6 +30,10 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   outside the data's range (e.g. contrast-normalised filter energies of an almost black image) cannot
   dominate the cubic kernel. ``kid_*_floor`` is procedural vs
   procedural (two disjoint seed sets): the value a perfect generator would reach at this sample size.
+* ``kinds`` (classes whose procedural items have a kind: stone, metal): each sample's kind is that of its
+  nearest reference item in the standardised features of both sets; the samples' shares per kind next to
+  the data's, their total variation, and the same for the floor set (:func:`kind_coverage`). A prior that
+  drops or over-draws a kind shows here even when its KID is low.
 * ``real_contrast`` (tile; with ``--kid-only`` only under ``--real-contrast``): for each real tile photo with
   a pattern, the fraction of 16 random draws with that pattern at 256² whose flash render keeps the photo's
   brick/grout contrast as gate item (2) counts it (:func:`real_contrast_coverage`); a capture starts from
@@ -155,15 +159,35 @@ def real_contrast_coverage(G, n_z: int = 16, size: int = 256) -> dict:
 
 
 def heldout_items(cls: str, res: int, n: int, base: int = HELD_OUT, feature_scale: float = 1.0):
-    """n held-out procedural items (maps (n, C, R, R), pattern (n, 1, R, R) or None); no augmentation.
+    """n held-out procedural items: maps (n, C, R, R), pattern (n, 1, R, R) or None, and the list of their
+    procedural kinds (``None`` entries for classes without kinds); no augmentation.
     ``feature_scale`` as in :func:`tilegen_mi.data.sample_material` (no per-item jitter)."""
-    maps, pats = [], []
+    maps, pats, kinds = [], [], []
     for i in range(n):
         m, p = sample_material(cls, item_seed(base, i), res=res, feature_scale=feature_scale)
         maps.append(m.stack_channels())
+        kinds.append(m.meta.get("kind"))
         if p is not None:
             pats.append(p.float())
-    return torch.cat(maps), (torch.cat(pats) if pats else None)
+    return torch.cat(maps), (torch.cat(pats) if pats else None), kinds
+
+
+def kind_coverage(fg: torch.Tensor, fr: torch.Tensor, ff: torch.Tensor, ref_kinds: list, floor_kinds: list) -> dict:
+    """How often the samples fall into each procedural kind, next to the data's shares.
+
+    Every sample is given the kind of its nearest reference item (Euclidean, standardised features). The
+    same 1-NN rule applied to the floor set (whose true kinds are known) gives its accuracy and the total
+    variation a perfect generator would reach with this rule (``total_variation_floor``);
+    ``total_variation`` = ½ Σ |share of samples − share of data| over kinds (0 = every kind in proportion,
+    1 = only kinds the data never draws)."""
+    names = sorted(set(ref_kinds))
+    nn = lambda x: [ref_kinds[i] for i in torch.cdist(x, fr).argmin(1).tolist()]
+    share = lambda ks: {k: round(ks.count(k) / len(ks), 4) for k in names}
+    data, gen_k, floor_k = share(ref_kinds), nn(fg), nn(ff)
+    tv = lambda ks: round(0.5 * sum(abs(share(ks)[k] - data[k]) for k in names), 4)
+    return {"data": data, "samples": share(gen_k), "total_variation": tv(gen_k),
+            "total_variation_floor": tv(floor_k),
+            "nn_accuracy_floor": round(sum(a == b for a, b in zip(floor_k, floor_kinds)) / len(floor_k), 4)}
 
 
 def otsu(x: torch.Tensor, bins: int = 64) -> float:
@@ -342,8 +366,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
               "train_res": cfg.res, "feature_scale": fs, "conditional": cfg.conditional}
 
     # held-out reference data
-    ref_maps, ref_pats = heldout_items(cls, res, n_kid, HELD_OUT, fs)
-    floor_maps, _ = heldout_items(cls, res, n_kid, HELD_OUT + 1, fs)
+    ref_maps, ref_pats, ref_kinds = heldout_items(cls, res, n_kid, HELD_OUT, fs)
+    floor_maps, _, floor_kinds = heldout_items(cls, res, n_kid, HELD_OUT + 1, fs)
 
     # generated set for KID (one z per held-out pattern, or n_kid unconditional samples)
     gen = []
@@ -360,14 +384,18 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
     # floor sets, the model's for its samples: every model is scored against the same reference features
     ref_hs = get_class(cls).height_scale_at(res * fs)
     result["height_scale"] = {"model": hs, "data": ref_hs}
+    feats = []
     for fname, fn in (("filterbank", filterbank_features), ("mapstats", lambda m, _h: mapstats_features(m))):
         fr, fg, ff = standardise(fn(ref_maps, ref_hs), fn(gen, hs), fn(floor_maps, ref_hs))
+        feats.append((fg, fr, ff))
         result[f"kid_{fname}"] = round(kid(fg, fr), 5)
         result[f"kid_{fname}_floor"] = round(kid(ff, fr), 5)
         rob, rob_floor = kid_robust(fg, fr), kid_robust(ff, fr)
         result[f"kid_{fname}_trimmed10"] = rob["trimmed"]
         result[f"kid_{fname}_floor_trimmed10"] = rob_floor["trimmed"]
         result[f"kid_{fname}_halves_std"] = rob["halves_std"]
+    if None not in ref_kinds:
+        result["kinds"] = kind_coverage(*(torch.cat(f, 1) for f in zip(*feats)), ref_kinds, floor_kinds)
     if cls == "tile" and (real_contrast or not kid_only):
         result["real_contrast"] = real_contrast_coverage(G)
     if kid_only:
@@ -461,7 +489,7 @@ def write_sheet(path: Path, name: str, model: str | None, n_rows: int = 3, n_z: 
     fs = _feature_scale(cls, res, capture_scale, feature_scale)
     if not G.cfg.conditional:  # as many independent samples as a conditional sheet has rows
         n_rows, n_z = n_rows * n_z, 1
-    data, pats = heldout_items(cls, res, n_rows, HELD_OUT + 7, fs)
+    data, pats, _ = heldout_items(cls, res, n_rows, HELD_OUT + 7, fs)
     rows = []
 
     def row(mat, pat):

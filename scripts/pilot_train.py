@@ -102,6 +102,9 @@ def _point(name: str, args, out: Path, snap: Path, cpu: float, wall, kimg) -> di
              "kid_filterbank": k.get("kid_filterbank"), "kid_mapstats": k.get("kid_mapstats"),
              "kid_filterbank_floor": k.get("kid_filterbank_floor"),
              "kid_mapstats_floor": k.get("kid_mapstats_floor"), "snapshot": str(snap.relative_to(out))}
+    if "kinds" in k:  # classes with procedural kinds: which kinds the samples fall into
+        point["kinds_samples"] = k["kinds"]["samples"]
+        point["kinds_total_variation"] = k["kinds"]["total_variation"]
     if "error" in k:
         point["eval_error"] = k["error"]
     return point

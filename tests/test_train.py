@@ -431,3 +431,27 @@ def test_discriminator_tells_script_swaps_parts_of_the_samples(tmp_path, capsys)
     assert dt.main([str(path), "--n", "4", "--figure", str(tmp_path / "f.png")]) == 0
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["n"] == 4 and (tmp_path / "f.png").is_file()
     assert dt.main([str(tmp_path / "missing.safetensors")]) == 2
+
+
+def test_kind_coverage_counts_each_sample_as_its_nearest_data_kind():
+    """scripts/eval_generator.py kind_coverage: samples drawn like the data score the floor's total
+    variation; samples of one kind only score 1 - that kind's data share; real stone items carry kinds."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import eval_generator as ev
+
+    g = torch.Generator().manual_seed(0)
+    centres = {"a": torch.zeros(8), "b": torch.full((8,), 5.0), "c": torch.full((8,), -5.0)}
+    draw = lambda ks: torch.stack([centres[k] + 0.1 * torch.randn(8, generator=g) for k in ks])
+    ref_k = ["a"] * 20 + ["b"] * 12 + ["c"] * 8
+    floor_k = ["a"] * 18 + ["b"] * 14 + ["c"] * 8
+    fr, ff = draw(ref_k), draw(floor_k)
+    same = ev.kind_coverage(draw(ref_k), fr, ff, ref_k, floor_k)
+    assert same["total_variation"] == 0 and same["samples"] == same["data"] == {"a": 0.5, "b": 0.3, "c": 0.2}
+    assert same["nn_accuracy_floor"] == 1 and same["total_variation_floor"] == 0.05
+    one = ev.kind_coverage(draw(["b"] * 10), fr, ff, ref_k, floor_k)
+    assert one["samples"] == {"a": 0, "b": 1, "c": 0} and one["total_variation"] == 0.7
+    maps, pats, kinds = ev.heldout_items("stone", 32, 6)
+    assert maps.shape == (6, 5, 32, 32) and pats is None and set(kinds) <= {
+        "concrete", "granite", "sandstone", "slate", "marble", "plaster"}
