@@ -31,6 +31,11 @@ means at most 1.1x the baseline's) or with one (``contrast_kept`` on every photo
 ``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
 render, maps; no photo pixels) for the first ``--sheet-count`` captures of each class.
 
+``--contact FILE`` writes the gate's contact sheet: the re-renders only (no photo pixels), one column per
+selected photo, one row per ``--contact-row LABEL=DIR[,DIR...]`` (the ``--out`` folders of earlier runs, e.g.
+the baseline's and the two halves of a candidate's captures) and, unless ``--no-capture``, a last row with
+this run's captures. ``--no-capture`` only assembles the sheet from the given rows.
+
 Usage::
 
     python scripts/capture_real.py --json                         # all photos, 128 px, 150 steps
@@ -38,6 +43,8 @@ Usage::
     python scripts/capture_real.py --sheets docs --sheet-count 1 --generator-dir runs
     python scripts/capture_real.py --classes stone --size 256 --steps 500 --generator CANDIDATE \
         --baseline docs/bench/gate_stone_shipped.json --json
+    python scripts/capture_real.py --classes stone --no-capture --contact docs/bench/gate_stone_rerenders.png \
+        --contact-row "shipped=runs/base_a,runs/base_b" --contact-row "candidate=runs/cand_a,runs/cand_b"
 """
 from __future__ import annotations
 
@@ -74,6 +81,27 @@ def pick_pattern(entry: dict, manifest: dict, index: int) -> str | None:
     if entry["class"] == "leather" and manifest.get("leather_patterns"):
         pool = manifest["leather_patterns"]
         return pool[(index * 7) % len(pool)]
+    return None
+
+
+def contact_row(spec: str) -> tuple[str, list[Path]]:
+    """``LABEL=DIR[,DIR...]`` -> (label, folders); ``ValueError`` when the form is wrong or a folder is missing."""
+    label, sep, dirs = spec.partition("=")
+    folders = [Path(d) for d in dirs.split(",") if d.strip()]
+    if not sep or not label.strip() or not folders:
+        raise ValueError(f"--contact-row {spec!r}: expected LABEL=DIR[,DIR...]")
+    for f in folders:
+        if not f.is_dir():
+            raise ValueError(f"--contact-row {spec!r}: {f} is not a folder; pass the --out folder of an earlier run")
+    return label.strip(), folders
+
+
+def render_file(folders: list[Path], cls: str, name: str) -> Path | None:
+    """The re-render of photo ``name`` in the first of ``folders`` that captured it, else ``None``."""
+    for f in folders:
+        p = f / f"{cls}_{name}" / "render.png"
+        if p.is_file():
+            return p
     return None
 
 
@@ -134,8 +162,22 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--baseline", type=Path, default=None,
                     help="an earlier --json output of this script to compare every capture with (the gate)")
+    ap.add_argument("--contact", type=Path, default=None,
+                    help="write a contact sheet of re-renders here (rows: --contact-row, then this run)")
+    ap.add_argument("--contact-row", action="append", default=[], metavar="LABEL=DIR[,DIR]",
+                    help="a row of the contact sheet: the --out folders of an earlier run (repeatable)")
+    ap.add_argument("--no-capture", action="store_true", help="only assemble --contact from --contact-row")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    try:  # checked before any capture
+        extra_rows = [contact_row(r) for r in args.contact_row]
+        if args.contact is not None and not args.contact.parent.is_dir():
+            raise ValueError(f"--contact {args.contact}: folder {args.contact.parent} does not exist; create it first")
+        if args.no_capture and (args.contact is None or not extra_rows):
+            raise ValueError("--no-capture only builds a contact sheet: pass --contact FILE and --contact-row")
+    except ValueError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     baseline = None
     if args.baseline is not None:  # read before any capture: a bad file fails in a second, not after an hour
         try:
@@ -155,7 +197,7 @@ def main(argv=None) -> int:
     from tilegen_mi.capture import CaptureOptions, capture, load_inputs
     from tilegen_mi.nets import load_model
     from tilegen_mi.capture.report import write_outputs
-    from tilegen_mi.sheets import labelled_row
+    from tilegen_mi.sheets import contact_grid, labelled_row
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
@@ -180,7 +222,7 @@ def main(argv=None) -> int:
         per_class[e["class"]] = per_class.get(e["class"], 0) + 1
         todo.append((e, pat))
     gens, rows, sheets = {}, [], {}
-    for e, pat in progress(todo, desc="real captures", disable=False):
+    for e, pat in progress([] if args.no_capture else todo, desc="real captures", disable=args.no_capture):
         cls = e["class"]
         if cls not in gens:
             gens[cls] = load_model(cls, args.generator or args.generator_dir)[0]
@@ -236,6 +278,17 @@ def main(argv=None) -> int:
                           title=f"{cls} / {name}: style distance {res.final['style_distance']:.4g}, "
                                 f"{args.steps} steps at {args.size} px (photo not shown)")
             row["sheet"] = str(path)
+    if args.contact is not None:
+        names = [(e["class"], Path(e["photo"]).stem) for e, _ in todo]
+        grid = [(label, [render_file(dirs, c, n) for c, n in names]) for label, dirs in extra_rows]
+        if not args.no_capture:
+            own = ", ".join(f"{Path(g.source['path']).name} ({g.source.get('kimg')} kimg)" for g in gens.values())
+            grid.append((f"this run:\n{own}", [render_file([args.out], c, n) for c, n in names]))
+        if names:
+            contact_grid(args.contact, grid, [n for _, n in names])
+            print(f"contact sheet: {args.contact}", file=sys.stderr)
+        if args.no_capture:
+            return 0
     summary = {}
     for cls in classes:
         rs = [r for r in rows if r["class"] == cls]

@@ -632,3 +632,44 @@ def test_capture_real_compares_with_a_baseline(tmp_path, capsys):
     good = tmp_path / "good.json"
     good.write_text(json.dumps(base))
     assert cr.main(["--baseline", str(good), "--photos", str(tmp_path / "none")]) == 0  # no photos: skipped
+
+
+def test_capture_real_contact_sheet_of_earlier_runs(tmp_path, capsys):
+    """scripts/capture_real.py --no-capture --contact: one column per selected photo, one row per run; a photo
+    a run did not capture stays a grey gap; bad rows fail in one line before anything runs."""
+    import sys
+
+    from PIL import Image
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import capture_real as cr
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    (photos / "manifest.json").write_text(json.dumps({"photos": [
+        {"class": "stone", "photo": "stone/a.jpg"}, {"class": "stone", "photo": "stone/b.jpg"},
+        {"class": "metal", "photo": "metal/c.jpg"}]}))
+    colours = {("r1", "a"): (255, 0, 0), ("r1", "b"): (0, 255, 0), ("r2", "a"): (0, 0, 255)}
+    for (run, name), rgb in colours.items():
+        (tmp_path / run / f"stone_{name}").mkdir(parents=True)
+        Image.new("RGB", (32, 32), rgb).save(tmp_path / run / f"stone_{name}" / "render.png")
+    out = tmp_path / "contact.png"
+    argv = ["--photos", str(photos), "--classes", "stone", "--no-capture", "--contact", str(out),
+            "--contact-row", f"one={tmp_path / 'r1'}", "--contact-row", f"two={tmp_path / 'r2'}"]
+    assert cr.main(argv) == 0
+    im = Image.open(out).convert("RGB")
+    cell, top = 160, 14
+    lw = im.width - 2 * cell  # two photos selected (the metal one is not)
+    assert im.height == top + 2 * cell and lw >= 120
+    px = lambda i, j: im.getpixel((lw + j * cell + cell // 2, top + i * cell + cell // 2))
+    assert px(0, 0) == (255, 0, 0) and px(0, 1) == (0, 255, 0) and px(1, 0) == (0, 0, 255)
+    assert px(1, 1) != (0, 255, 0) and max(px(1, 1)) - min(px(1, 1)) < 10  # grey gap: run two lacks photo b
+    capsys.readouterr()
+    for bad in (["--contact-row", "no-equals-sign"], ["--contact-row", f"x={tmp_path / 'missing'}"],
+                ["--contact", str(tmp_path / "no" / "dir.png"), "--contact-row", f"x={tmp_path / 'r1'}"]):
+        assert cr.main(["--photos", str(photos), "--no-capture", "--contact", str(out), *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--contact" in err[0]
+    with pytest.raises(ValueError, match="2 files for 1 columns"):
+        from tilegen_mi.sheets import contact_grid
+        contact_grid(out, [("x", [None, None])], ["a"])

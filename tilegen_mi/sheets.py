@@ -3,7 +3,8 @@
 Every sheet of the package is made here: the training sample sheets (``RUN_DIR/samples/*.png``), the
 dataset contact sheet (``tilegen dataset``: ``contact.png``) and the evaluation sheets
 (``scripts/eval_generator.py --sheets``: ``docs/samples_<class>.png``), and the labelled one-row sheets of
-validation and the benchmarks (:func:`labelled_row`).
+validation and the benchmarks (:func:`labelled_row`) and the labelled grids of image files
+(:func:`contact_grid`, e.g. the re-renders of one set of captures per row).
 
 Display conversion of a :class:`~tilegen_mi.maps.material.Material` (all columns are (B, 3, H, W) in [0, 1]):
 
@@ -27,7 +28,7 @@ import torch.nn.functional as F
 from .maps.color import tonemap
 
 __all__ = ["SAMPLE_COLUMNS", "CONTACT_COLUMNS", "COLUMN_NAMES", "grey", "pattern_display", "flash_display",
-           "material_columns", "write_sheet", "save_material_sheet", "labelled_row"]
+           "material_columns", "write_sheet", "save_material_sheet", "labelled_row", "contact_grid"]
 
 #: Training and evaluation sample sheets: the condition first, the render last.
 SAMPLE_COLUMNS = ("pattern", "albedo", "height", "roughness", "metallic", "flash")
@@ -145,6 +146,50 @@ def labelled_row(images: Sequence[torch.Tensor], labels: Sequence[str], path,
         tile = Image.fromarray(a).resize((cell, cell), Image.LANCZOS)
         sheet.paste(tile, (i * cell, top))
         d.text((i * cell + 3, top + cell + 1), lab, fill=(30, 30, 30), font=font)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        sheet.save(tmp, format="PNG", optimize=True)
+    return path
+
+
+def contact_grid(path, rows: Sequence[tuple[str, Sequence]], columns: Sequence[str], cell: int = 160,
+                 label_width: int = 120) -> Path:
+    """A labelled PNG grid of image files, written atomically; returns ``path``.
+
+    Args:
+        path: output PNG.
+        rows: ``(label, files)`` per row; ``files`` holds one image path (or ``None``) per column. A missing
+            file leaves its cell grey with "n/a" (a capture that did not run stays visible as a gap).
+        columns: the column labels (written above the cells).
+        cell: side of every (square, Lanczos-resized) cell in pixels.
+        label_width: least width of the row-label margin in pixels (wider when a label line needs it).
+    """
+    from PIL import Image, ImageDraw, ImageFont
+
+    from .atomic import atomic_path
+
+    if not rows or not columns:
+        raise ValueError("contact_grid needs at least one row and one column")
+    font = ImageFont.load_default()
+    top = 14
+    label_width = max([label_width] + [int(font.getlength(line)) + 8 for label, _ in rows
+                                       for line in str(label).splitlines()])
+    sheet = Image.new("RGB", (label_width + cell * len(columns), top + cell * len(rows)), "white")
+    d = ImageDraw.Draw(sheet)
+    for j, name in enumerate(columns):
+        d.text((label_width + j * cell + 3, 1), str(name), fill=(30, 30, 30), font=font)
+    for i, (label, files) in enumerate(rows):
+        if len(files) != len(columns):
+            raise ValueError(f"row {label!r} has {len(files)} files for {len(columns)} columns")
+        y = top + i * cell
+        d.multiline_text((3, y + cell // 2 - 12), str(label), fill=(30, 30, 30), font=font)
+        for j, f in enumerate(files):
+            x = label_width + j * cell
+            if f is not None and Path(f).is_file():
+                sheet.paste(Image.open(f).convert("RGB").resize((cell, cell), Image.LANCZOS), (x, y))
+            else:
+                d.rectangle((x + 1, y + 1, x + cell - 2, y + cell - 2), fill=(200, 200, 200))
+                d.text((x + cell // 2 - 8, y + cell // 2 - 6), "n/a", fill=(60, 60, 60), font=font)
     path = Path(path)
     with atomic_path(path) as tmp:
         sheet.save(tmp, format="PNG", optimize=True)
