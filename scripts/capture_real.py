@@ -31,6 +31,10 @@ means at most 1.1x the baseline's) or with one (``contrast_kept`` on every photo
 ``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
 render, maps; no photo pixels) for the first ``--sheet-count`` captures of each class.
 
+``--merge A.json B.json`` joins the outputs of one run split over processes (disjoint ``--only`` lists, the
+same settings) into one result with the per-class summary over all photos and, with ``--baseline``, the
+comparison; it captures nothing.
+
 ``--contact FILE`` writes the gate's contact sheet: the re-renders only (no photo pixels), one column per
 selected photo, one row per ``--contact-row LABEL=DIR[,DIR...]`` (the ``--out`` folders of earlier runs, e.g.
 the baseline's and the two halves of a candidate's captures) and, unless ``--no-capture``, a last row with
@@ -105,6 +109,57 @@ def render_file(folders: list[Path], cls: str, name: str) -> Path | None:
     return None
 
 
+def summarise(rows: list[dict], classes: list[str]) -> dict:
+    """Per-class summary of capture rows (counts, tileability, means of style distance and |leakage|, ...)."""
+    summary = {}
+    for cls in classes:
+        rs = [r for r in rows if r["class"] == cls]
+        done = [r for r in rs if r.get("finished")]
+        summary[cls] = {"captures": len(rs), "finished": len(done),
+                        "tileable": sum(1 for r in done if r.get("tileable")),
+                        "max_periodicity_error": max((r["periodicity_error"] for r in done
+                                                      if r.get("periodicity_error") is not None), default=None),
+                        "style_distance_mean": (sum(r["style_distance"] for r in done) / len(done)) if done else None,
+                        "max_seam_tool": max((max(r["seam_tool"].values()) for r in done if r.get("seam_tool")),
+                                             default=None),
+                        "max_seam_ratio": max((max(r["seam_ratio"].values()) for r in done), default=None),
+                        "max_boundary_band": max((r["boundary_band"] for r in done), default=None),
+                        "contrast_kept": sum(1 for r in done if r.get("contrast_kept")),
+                        "contrast_measured": sum(1 for r in done if "contrast_kept" in r),
+                        "leakage_mean": (sum(abs(r["leakage"]) for r in done) / len(done)) if done else None}
+    return summary
+
+
+def read_result(path: Path, flag: str) -> dict:
+    """An earlier ``--json`` output of this script; ``ValueError`` (one line naming ``flag``) otherwise."""
+    try:
+        result = json.loads(Path(path).read_text())
+        if not isinstance(result, dict) or not isinstance(result.get("rows"), list):
+            raise ValueError("no list of rows")
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{flag} {path}: not a result of this script ({type(exc).__name__}); pass the file an "
+                         f"earlier `capture_real.py --json` printed") from None
+    return result
+
+
+def merge_results(parts: list[dict]) -> dict:
+    """One result from several of the same settings and generators (photos split over processes)."""
+    settings = parts[0].get("settings")
+    for p in parts[1:]:
+        if p.get("settings") != settings:
+            raise ValueError("--merge: the results differ in their settings or generators; merge only the parts "
+                             "of one run")
+    rows = [r for p in parts for r in p["rows"]]
+    photos = [r["photo"] for r in rows]
+    twice = sorted({x for x in photos if photos.count(x) > 1})
+    if twice:
+        raise ValueError(f"--merge: {twice[0]} is captured in more than one part; merge disjoint parts")
+    classes = list(dict.fromkeys(r["class"] for r in rows))
+    return {"settings": settings, "summary": summarise(rows, classes),
+            "skipped": [s for p in parts for s in p.get("skipped", [])], "rows": rows,
+            "merged_from": len(parts)}
+
+
 def compare_to_baseline(result: dict, baseline: dict) -> dict:
     """Add the comparison with ``baseline`` (an earlier result of this script) to ``result`` in place.
 
@@ -167,6 +222,9 @@ def main(argv=None) -> int:
     ap.add_argument("--contact-row", action="append", default=[], metavar="LABEL=DIR[,DIR]",
                     help="a row of the contact sheet: the --out folders of an earlier run (repeatable)")
     ap.add_argument("--no-capture", action="store_true", help="only assemble --contact from --contact-row")
+    ap.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
+                    help="merge earlier --json outputs of the same settings (e.g. two processes of five photos each) "
+                         "into one result, compared with --baseline; captures nothing")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     try:  # checked before any capture
@@ -181,13 +239,21 @@ def main(argv=None) -> int:
     baseline = None
     if args.baseline is not None:  # read before any capture: a bad file fails in a second, not after an hour
         try:
-            baseline = json.loads(args.baseline.read_text())
-            if not isinstance(baseline, dict) or not isinstance(baseline.get("rows"), list):
-                raise ValueError("no list of rows")
-        except (OSError, ValueError) as exc:
-            print(f"--baseline {args.baseline}: not a result of this script ({type(exc).__name__}); pass the "
-                  f"file an earlier `capture_real.py --json` printed", file=sys.stderr)
+            baseline = read_result(args.baseline, "--baseline")
+        except ValueError as exc:
+            print(exc, file=sys.stderr)
             return 2
+    if args.merge:
+        try:
+            result = merge_results([read_result(f, "--merge") for f in args.merge])
+        except ValueError as exc:
+            print(exc, file=sys.stderr)
+            return 2
+        if baseline is not None:
+            compare_to_baseline(result, baseline)
+            result["baseline"] = str(args.baseline)
+        print(json.dumps(result, indent=1))
+        return 0
     torch.set_num_threads(args.threads)
 
     man_path = args.photos / "manifest.json"
@@ -289,22 +355,7 @@ def main(argv=None) -> int:
             print(f"contact sheet: {args.contact}", file=sys.stderr)
         if args.no_capture:
             return 0
-    summary = {}
-    for cls in classes:
-        rs = [r for r in rows if r["class"] == cls]
-        done = [r for r in rs if r.get("finished")]
-        summary[cls] = {"captures": len(rs), "finished": len(done),
-                        "tileable": sum(1 for r in done if r.get("tileable")),
-                        "max_periodicity_error": max((r["periodicity_error"] for r in done
-                                                      if r.get("periodicity_error") is not None), default=None),
-                        "style_distance_mean": (sum(r["style_distance"] for r in done) / len(done)) if done else None,
-                        "max_seam_tool": max((max(r["seam_tool"].values()) for r in done if r.get("seam_tool")),
-                                             default=None),
-                        "max_seam_ratio": max((max(r["seam_ratio"].values()) for r in done), default=None),
-                        "max_boundary_band": max((r["boundary_band"] for r in done), default=None),
-                        "contrast_kept": sum(1 for r in done if r.get("contrast_kept")),
-                        "contrast_measured": sum(1 for r in done if "contrast_kept" in r),
-                        "leakage_mean": (sum(abs(r["leakage"]) for r in done) / len(done)) if done else None}
+    summary = summarise(rows, classes)
     d = CaptureOptions()
     result = {"settings": {"size": args.size, "steps": args.steps, "refine": args.refine, "renderer": args.renderer,
                            "coarse": d.coarse if args.coarse is None else args.coarse,

@@ -673,3 +673,38 @@ def test_capture_real_contact_sheet_of_earlier_runs(tmp_path, capsys):
     with pytest.raises(ValueError, match="2 files for 1 columns"):
         from tilegen_mi.sheets import contact_grid
         contact_grid(out, [("x", [None, None])], ["a"])
+
+
+def test_capture_real_merges_the_parts_of_one_run(tmp_path, capsys):
+    """scripts/capture_real.py --merge: the parts' rows, one summary over all photos, the baseline's verdict
+    over all of them; parts of different runs or overlapping parts fail in one line."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import capture_real as cr
+
+    def row(photo, sd, leak):
+        return {"class": "stone", "photo": photo, "finished": True, "style_distance": sd, "leakage": leak,
+                "tileable": True, "periodicity_error": 0.0, "seam_ratio": {"albedo": 1.0}, "boundary_band": 0.01}
+
+    settings = {"size": 256, "steps": 500, "generators": {"stone": "cand.safetensors"}}
+    parts = [{"settings": settings, "rows": [row("a", 0.002, 0.004), row("b", 0.004, 0.002)]},
+             {"settings": settings, "rows": [row("c", 0.006, -0.006)], "skipped": []}]
+    base = {"rows": [row("a", 0.002, 0.004), row("b", 0.002, 0.002), row("c", 0.002, 0.006)]}
+    files = []
+    for i, p in enumerate(parts + [base]):
+        files.append(tmp_path / f"{i}.json")
+        files[-1].write_text(json.dumps(p))
+    assert cr.main(["--merge", str(files[0]), str(files[1]), "--baseline", str(files[2])]) == 0
+    out = json.loads(capsys.readouterr().out)
+    s = out["summary"]["stone"]
+    assert [r["photo"] for r in out["rows"]] == ["a", "b", "c"] and s["captures"] == 3 and s["tileable"] == 3
+    assert s["style_distance_mean"] == pytest.approx(0.004) and s["leakage_mean"] == pytest.approx(0.004)
+    assert s["vs_baseline"]["style_distance_mean_ratio"] == pytest.approx(2.0) and not s["vs_baseline"]["within_10pct"]
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**parts[1], "settings": {**settings, "steps": 150}}))
+    for bad, needle in (([files[0], other], "settings"), ([files[0], files[0]], "more than one part"),
+                        ([files[0], tmp_path / "missing.json"], "missing.json")):
+        assert cr.main(["--merge", *map(str, bad)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0]
