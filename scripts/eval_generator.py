@@ -344,18 +344,24 @@ def _feature_scale(cls: str, res: int, capture_scale: bool, feature_scale: float
 
 def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0,
              res: int | None = None, capture_scale: bool = False, kid_only: bool = False,
-             feature_scale: float | None = None, real_contrast: bool = False) -> dict:
+             feature_scale: float | None = None, real_contrast: bool = False, zero_noise: tuple = ()) -> dict:
     """Metrics of one model. ``res``: evaluation resolution (default the model's training resolution; the
     generators are fully convolutional). ``capture_scale``: held-out data drawn at the class's capture-scale
     feature size for ``res`` (:meth:`tilegen_mi.classes.MaterialClass.feature_scale_at`), the scale that
     matches real photos at the 256 px capture resolution; otherwise at feature scale 1. ``kid_only``: only
     the KID numbers (the cheap curve a training pilot needs). ``feature_scale``: that scale instead (e.g. the
     training scale of a 128² model, 3 for tile, for 256² maps whose features keep their size in pixels:
-    1.5)."""
+    1.5). ``zero_noise``: indices of synthesis convs whose learned noise strengths are set to 0 first (a
+    diagnostic: which layers' noise a KID owes to; the result records them)."""
     from tilegen_mi.classes import get_class
 
     t0 = time.time()
     G, meta = load_generator(model or name)
+    for i in zero_noise:
+        if not 0 <= i < len(G.convs):
+            raise SystemExit(f"--zero-noise {i}: the model has convs 0-{len(G.convs) - 1}")
+        with torch.no_grad():
+            G.convs[i].noise.weight.zero_()
     cfg = G.cfg
     cls = cfg.material_class or name
     res = int(res or cfg.res)
@@ -364,6 +370,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
     ch = {"albedo": slice(0, 3), "height": 3, "roughness": 4}
     result = {"class": cls, "model": meta.get("path"), "kimg": meta.get("kimg"), "res": res,
               "train_res": cfg.res, "feature_scale": fs, "conditional": cfg.conditional}
+    if zero_noise:
+        result["zero_noise"] = list(zero_noise)
 
     # held-out reference data
     ref_maps, ref_pats, ref_kinds = heldout_items(cls, res, n_kid, HELD_OUT, fs)
@@ -537,7 +545,15 @@ def main(argv=None) -> int:
                          "contrast (needs ../shared)")
     ap.add_argument("--sheet-with-data", action="store_true",
                     help="the sheet shows each pattern's held-out procedural material before its samples")
+    ap.add_argument("--zero-noise", default="", metavar="I,J",
+                    help="diagnostic: set the noise strengths of these synthesis convs to 0 before evaluating")
     args = ap.parse_args(argv)
+    try:
+        args.zero_noise = tuple(int(i) for i in args.zero_noise.split(",") if i.strip())
+    except ValueError:
+        ap.error(f"--zero-noise {args.zero_noise!r}: expected comma-separated conv indices, e.g. 7 or 6,7")
+    if args.zero_noise and (args.sheet or args.sheets or not args.kid_only):
+        ap.error("--zero-noise is a KID diagnostic: use it with --kid-only and without sheets")
     torch.set_num_threads(args.threads)
     from tilegen_mi.paths import weights_dir
 
@@ -552,7 +568,7 @@ def main(argv=None) -> int:
     for c in classes:
         r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big, res=args.res,
                      capture_scale=args.capture_scale, kid_only=args.kid_only, feature_scale=args.feature_scale,
-                     real_contrast=args.real_contrast)
+                     real_contrast=args.real_contrast, zero_noise=args.zero_noise)
         big = r.pop("_big_maps", None)
         if big is not None and args.save_big:
             from tilegen_mi.maps.io import save_material
