@@ -6,7 +6,10 @@ samples for the same patterns (``fake``), then on samples with one part replaced
 
 * ``swap_albedo`` / ``swap_height`` / ``swap_roughness`` (/ ``swap_metallic``): that whole map;
 * ``swap_height_detail``: the data's fine detail (the height minus its 3x3 box mean) on the sample's coarse height;
-* ``swap_height_layout``: the data's coarse height under the sample's fine detail.
+* ``swap_height_layout``: the data's coarse height under the sample's fine detail;
+* ``zero_noise_conv<k>`` (the last two synthesis convs): the same samples (same z and noise) with that conv's
+  noise strengths set to 0: a positive ``recovered_*`` means the discriminator holds that noise against the
+  samples, about 0 that it does not see it.
 
 ``recovered_*`` is the share of the real-fake gap that the swap closes (1: the swapped sample scores like the
 data). ``noise``: per conv, the noise strength(s) and their size relative to the features they are added to
@@ -85,9 +88,10 @@ def tells(path: Path, n: int, batch: int = 32) -> tuple[dict, torch.Tensor, torc
     real, pats = fresh_items(opts, n)
     g = torch.Generator().manual_seed(3)
     with torch.no_grad():
-        fake = torch.cat([G(torch.randn(min(batch, n - i), G.z_dim, generator=g),
-                            None if pats is None else pats[i:i + batch],
-                            noise=G.make_noise(min(batch, n - i), generator=g)) for i in range(0, n, batch)])
+        inputs = [(torch.randn(min(batch, n - i), G.z_dim, generator=g), None if pats is None else pats[i:i + batch],
+                   G.make_noise(min(batch, n - i), generator=g)) for i in range(0, n, batch)]
+        generate = lambda: torch.cat([G(z, p, noise=nz) for z, p, nz in inputs])  # noqa: E731
+        fake = generate()
 
         def score(x):
             return float(torch.cat([D(x[i:i + batch], None if pats is None else pats[i:i + batch]).float().flatten()
@@ -108,6 +112,12 @@ def tells(path: Path, n: int, batch: int = 32) -> tuple[dict, torch.Tensor, torc
             x = fake.clone()
             x[:, 3:4] = h.clamp(0, 1)
             swapped[name] = score(x)
+        for k in range(max(0, len(G.convs) - 2), len(G.convs)):
+            w = G.convs[k].noise.weight
+            kept = w.clone()
+            w.zero_()
+            swapped[f"zero_noise_conv{k}"] = score(generate())
+            w.copy_(kept)
         gap = rec["real"] - rec["fake"]
         for name, v in swapped.items():
             rec[f"swap_{name}"] = round(v, 4)

@@ -39,6 +39,8 @@ CONFIGS = {
     "cb2048_res128_g1.6": ("state", ["--r1-gamma", "1.6384"]),
     # ... or with one noise strength per feature channel (each layer's strength copied to its channels)
     "cb2048_res128_nc": ("state", ["--noise-per-channel"]),
+    # ... or at a quarter of the R1 weight (0.41 -> 0.10): a discriminator allowed to see low-amplitude pixel noise
+    "cb2048_res128_nc_g0.1": ("state", ["--r1-gamma", "0.1024"]),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
     # the recipe of the first model through the gate (tile, 68 kimg), started fresh for the next class
     "cb2048_res128_nc_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
