@@ -423,8 +423,10 @@ def test_discriminator_tells_script_swaps_parts_of_the_samples(tmp_path, capsys)
     _, out = _run(tmp_path, "run", _opts("tile"), 2)
     path = export_state(out, tmp_path / "s.safetensors")
     rec, real, fake, pats = dt.tells(path, 8, batch=4)
+    n_convs = len(load_generator(out / "G_ema.safetensors")[0].convs)
     assert rec["kimg"] > 0 and {"swap_albedo", "swap_height", "swap_roughness", "swap_height_detail",
-                                "swap_height_layout"} <= set(rec)
+                                "swap_height_layout", f"swap_zero_noise_conv{n_convs - 1}",
+                                f"recovered_zero_noise_conv{n_convs - 2}"} <= set(rec)
     assert len(rec["noise"]) == len(load_generator(out / "G_ema.safetensors")[0].convs)
     assert fake.shape == real.shape and pats.shape[0] == 8 and 0 <= float(fake.min()) <= float(fake.max()) <= 1
     assert rec == dt.tells(path, 8, batch=4)[0]  # deterministic
