@@ -109,6 +109,22 @@ def render_file(folders: list[Path], cls: str, name: str) -> Path | None:
     return None
 
 
+def write_contact(path: Path, todo: list, extra_rows: list, own: tuple[str, dict] | None = None) -> None:
+    """The gate's contact sheet: one column per selected photo (``todo``), one row per ``(label, folders)`` of
+    ``extra_rows`` and, with ``own`` = (label, {photo: capture folder}), a last row of this run's captures."""
+    from tilegen_mi.sheets import contact_grid
+
+    names = [(e["class"], Path(e["photo"]).stem, e["photo"]) for e, _ in todo]
+    if not names:
+        return
+    grid = [(label, [render_file(dirs, c, n) for c, n, _ in names]) for label, dirs in extra_rows]
+    if own is not None:
+        label, folders = own
+        grid.append((label, [Path(folders[p]) / "render.png" if p in folders else None for _, _, p in names]))
+    contact_grid(path, grid, [n for _, n, _ in names])
+    print(f"contact sheet: {path}", file=sys.stderr)
+
+
 def summarise(rows: list[dict], classes: list[str]) -> dict:
     """Per-class summary of capture rows (counts, tileability, means of style distance and |leakage|, ...)."""
     summary = {}
@@ -263,7 +279,7 @@ def main(argv=None) -> int:
     from tilegen_mi.capture import CaptureOptions, capture, load_inputs
     from tilegen_mi.nets import load_model
     from tilegen_mi.capture.report import write_outputs
-    from tilegen_mi.sheets import contact_grid, labelled_row
+    from tilegen_mi.sheets import labelled_row
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
@@ -287,8 +303,11 @@ def main(argv=None) -> int:
             continue
         per_class[e["class"]] = per_class.get(e["class"], 0) + 1
         todo.append((e, pat))
+    if args.no_capture:
+        write_contact(args.contact, todo, extra_rows)
+        return 0
     gens, rows, sheets = {}, [], {}
-    for e, pat in progress([] if args.no_capture else todo, desc="real captures", disable=args.no_capture):
+    for e, pat in progress(todo, desc="real captures", disable=False):
         cls = e["class"]
         if cls not in gens:
             gens[cls] = load_model(cls, args.generator or args.generator_dir)[0]
@@ -344,17 +363,10 @@ def main(argv=None) -> int:
                           title=f"{cls} / {name}: style distance {res.final['style_distance']:.4g}, "
                                 f"{args.steps} steps at {args.size} px (photo not shown)")
             row["sheet"] = str(path)
-    if args.contact is not None:
-        names = [(e["class"], Path(e["photo"]).stem) for e, _ in todo]
-        grid = [(label, [render_file(dirs, c, n) for c, n in names]) for label, dirs in extra_rows]
-        if not args.no_capture:
-            own = ", ".join(f"{Path(g.source['path']).name} ({g.source.get('kimg')} kimg)" for g in gens.values())
-            grid.append((f"this run:\n{own}", [render_file([args.out], c, n) for c, n in names]))
-        if names:
-            contact_grid(args.contact, grid, [n for _, n in names])
-            print(f"contact sheet: {args.contact}", file=sys.stderr)
-        if args.no_capture:
-            return 0
+    if args.contact is not None:  # this run's row: only the captures that finished now, never an older folder
+        label = ", ".join(f"{Path(g.source['path']).name} ({g.source.get('kimg')} kimg)" for g in gens.values())
+        write_contact(args.contact, todo, extra_rows,
+                      (f"this run:\n{label}", {r["photo"]: r["folder"] for r in rows if r.get("folder")}))
     summary = summarise(rows, classes)
     d = CaptureOptions()
     result = {"settings": {"size": args.size, "steps": args.steps, "refine": args.refine, "renderer": args.renderer,

@@ -664,6 +664,12 @@ def test_capture_real_contact_sheet_of_earlier_runs(tmp_path, capsys):
     px = lambda i, j: im.getpixel((lw + j * cell + cell // 2, top + i * cell + cell // 2))
     assert px(0, 0) == (255, 0, 0) and px(0, 1) == (0, 255, 0) and px(1, 0) == (0, 0, 255)
     assert px(1, 1) != (0, 255, 0) and max(px(1, 1)) - min(px(1, 1)) < 10  # grey gap: run two lacks photo b
+    todo = [({"class": "stone", "photo": f"stone/{n}.jpg"}, None) for n in ("a", "b")]
+    cr.write_contact(out, todo, [], ("this run", {"stone/b.jpg": str(tmp_path / "r1" / "stone_b")}))
+    im = Image.open(out).convert("RGB")  # the run's own row: only the folders its rows name
+    lw = im.width - 2 * cell
+    own = [im.getpixel((lw + j * cell + cell // 2, top + cell // 2)) for j in (0, 1)]
+    assert max(own[0]) - min(own[0]) < 10 and own[1] == (0, 255, 0)
     capsys.readouterr()
     for bad in (["--contact-row", "no-equals-sign"], ["--contact-row", f"x={tmp_path / 'missing'}"],
                 ["--contact", str(tmp_path / "no" / "dir.png"), "--contact-row", f"x={tmp_path / 'r1'}"]):
