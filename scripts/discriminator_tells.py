@@ -12,7 +12,10 @@ samples for the same patterns (``fake``), then on samples with one part replaced
   samples, about 0 that it does not see it.
 
 ``recovered_*`` is the share of the real-fake gap that the swap closes (1: the swapped sample scores like the
-data). ``noise``: per conv, the noise strength(s) and their size relative to the features they are added to
+data). ``bank``: the mean logit on ``n`` items of the state's own training bank (procedural runs: the items its
+slots hold after the state's bank replacements), and ``memorised``, how far above the fresh items they score as a
+share of the real-fake gap (about 0: the discriminator judges its training items like any others; it grows as a
+fixed bank is learnt). ``noise``: per conv, the noise strength(s) and their size relative to the features they are added to
 (std of the feature map; noise is N(0, 1)). ``--figure PNG``: for the first state, data and samples side by
 side (height, its 3x3 detail, roughness), four patterns.
 
@@ -32,7 +35,7 @@ from tilegen_mi.data import ProceduralDataset
 from tilegen_mi.errors import InputError
 from tilegen_mi.nets.checkpoint import load_tensors
 from tilegen_mi.training.options import TrainingOptions
-from tilegen_mi.training.bank import MapBank
+from tilegen_mi.training.bank import MapBank, procedural_source
 from tilegen_mi.training.state import load_state_file
 from tilegen_mi.training.trainer import build_models
 
@@ -59,6 +62,18 @@ def fresh_items(opts: TrainingOptions, n: int):
     ds = ProceduralDataset(opts.material_class, opts.res, n, FRESH_SEED, augment=True, feature_scale=fs,
                            feature_scale_jitter=float(opts.feature_scale_jitter))
     bank = MapBank.from_items((ds[i] for i in range(n)), n, "fresh procedural items", bool(opts.conditional))
+    return bank.maps.float(), None if bank.patterns is None else bank.patterns.float()
+
+
+def bank_items(opts: TrainingOptions, meta: dict, n: int):
+    """``n`` items (spread over the slots) of the training bank a procedural state was trained on last, or
+    None for a ``--data`` run."""
+    if not opts.procedural or opts.data:
+        return None
+    held = MapBank.held_items(int(opts.cache_size), int(meta.get("bank_replaced", 0)))
+    src = procedural_source(opts)
+    index = [held[s] for s in torch.linspace(0, len(held) - 1, min(n, len(held))).long().tolist()]
+    bank = MapBank.from_items((src[i] for i in index), len(index), "training-bank items", bool(opts.conditional))
     return bank.maps.float(), None if bank.patterns is None else bank.patterns.float()
 
 
@@ -99,6 +114,13 @@ def tells(path: Path, n: int, batch: int = 32) -> tuple[dict, torch.Tensor, torc
 
         rec = {"state": str(path), "kimg": round(float(meta["kimg"]), 3), "n": n, "real": round(score(real), 4),
                "fake": round(score(fake), 4)}
+        trained = bank_items(opts, meta, n)
+        if trained is not None:
+            tm, tp = trained
+            rec["bank"] = round(float(torch.cat([D(tm[i:i + batch], None if tp is None else tp[i:i + batch]).float()
+                                                 .flatten() for i in range(0, tm.shape[0], batch)]).mean()), 4)
+            rec["memorised"] = round((rec["bank"] - rec["real"]) / (rec["real"] - rec["fake"]), 3) \
+                if abs(rec["real"] - rec["fake"]) > 1e-6 else None
         parts = {"albedo": slice(0, 3), "height": slice(3, 4), "roughness": slice(4, 5)}
         if real.shape[1] > 5:
             parts["metallic"] = slice(5, 6)

@@ -107,21 +107,50 @@ def test_checkpoint_round_trip(tmp_path):
     assert any(k.startswith("optD.") for k in tensors)
 
 
-def test_resume_is_bit_exact(tmp_path):
-    """6 steps straight == 3 steps + (restart from the checkpoint) + 3 steps, for every tensor."""
-    opts = _opts("tile")
+@pytest.mark.parametrize("cls,extra,replaced", [("tile", {}, 0),
+                                                ("stone", {"bank_refresh": 700.0}, 16)])  # 2.8 items per step
+def test_resume_is_bit_exact(tmp_path, cls, extra, replaced):
+    """6 steps straight == 3 steps + (restart from the checkpoint) + 3 steps, for every tensor; a refreshing
+    bank (here twice round the 8-item bank) is rebuilt on resume from its replacement count."""
+    opts = _opts(cls, **extra)
     _run(tmp_path, "straight", opts, 6)
     _run(tmp_path, "split", opts, 3)
     _run(tmp_path, "split", opts, 6, resume=True)
     a, ma = load_tensors(tmp_path / "straight" / "checkpoint.safetensors")
     b, mb = load_tensors(tmp_path / "split" / "checkpoint.safetensors")
     assert ma["iteration"] == mb["iteration"] == 6
+    assert ma["bank_replaced"] == mb["bank_replaced"] == replaced
     assert a.keys() == b.keys()
     diff = [k for k in a if not torch.equal(a[k], b[k])]
     assert diff == []
     # and the resumed run really trained: weights differ from the 3-step state
     lines = (tmp_path / "split" / "stats.jsonl").read_text().splitlines()
     assert [json.loads(s)["it"] for s in lines] == [2, 4, 6]
+
+
+def test_refreshed_bank_is_a_function_of_its_replacement_count():
+    """k replacements put item N + k of the stream into slot k mod N; restore() rebuilds any count from the
+    initial bank, across wrap-arounds, and every refreshed item is new."""
+    opts = _opts("stone", cache_size=3)
+    first = T.build_bank(opts)
+    live = T.MapBank(first.maps.clone(), None, first.height_scale, first.source)
+    for step, count in enumerate([1, 2, 0, 3, 1]):  # 7 replacements: slot 0 twice more, then 1 and 2
+        live.refresh(count)
+        again = T.MapBank(first.maps.clone(), None, first.height_scale, first.source)
+        again.restore(live.replaced)
+        assert again.replaced == live.replaced and torch.equal(again.maps, live.maps)
+    assert live.replaced == 7 and T.MapBank.held_items(3, 7) == [9, 7, 8] and T.MapBank.held_items(3, 2) == [3, 4, 2]
+    item = lambda i: torch.as_tensor(first.source[i]["maps"]).clamp(0, 1).half()  # noqa: E731
+    assert torch.equal(live.maps[0], item(3 + 6)) and torch.equal(live.maps[2], item(3 + 5))
+    flat = live.maps.flatten(1).float()
+    assert all(not torch.equal(flat[i], first.maps.flatten(1)[j].float()) for i in range(3) for j in range(3))
+    with pytest.raises(ValueError, match="--procedural"):
+        T.MapBank(first.maps.clone()).refresh(1)
+
+
+def test_bank_refresh_needs_procedural_data(tmp_path):
+    with pytest.raises(ValueError, match="--bank-refresh 100 needs --procedural"):
+        T.TrainingOptions.for_class("stone", data=str(tmp_path), bank_refresh=100.0)
 
 
 def test_resolve_options(tmp_path):
@@ -219,6 +248,7 @@ def test_folder_dataset_height_scale_follows_manifest_and_resolution(tmp_path):
     ("--cache-size", "0", "--cache-size must be a positive integer"),
     ("--lr", "-0.1", "--lr must be a positive number"),
     ("--threads", "0", "--threads must be at least 1"),
+    ("--bank-refresh", "-1", "--bank-refresh must be >= 0"),
 ])
 def test_bad_option_is_one_line_error(tmp_path, capsys, flag, value, needle):
     from tilegen_mi.cli import main
@@ -427,6 +457,7 @@ def test_discriminator_tells_script_swaps_parts_of_the_samples(tmp_path, capsys)
     assert rec["kimg"] > 0 and {"swap_albedo", "swap_height", "swap_roughness", "swap_height_detail",
                                 "swap_height_layout", f"swap_zero_noise_conv{n_convs - 1}",
                                 f"recovered_zero_noise_conv{n_convs - 2}"} <= set(rec)
+    assert rec["bank"] is not None and rec["memorised"] is not None
     assert len(rec["noise"]) == len(load_generator(out / "G_ema.safetensors")[0].convs)
     assert fake.shape == real.shape and pats.shape[0] == 8 and 0 <= float(fake.min()) <= float(fake.max()) <= 1
     assert rec == dt.tells(path, 8, batch=4)[0]  # deterministic

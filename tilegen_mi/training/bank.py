@@ -1,9 +1,15 @@
 """The in-memory training set (:class:`MapBank`) and how it is built (:func:`build_bank`).
 
-``--procedural`` samples it once from :class:`tilegen_mi.data.ProceduralDataset`, ``--data DIR`` reads a
-``tilegen dataset`` folder via :class:`tilegen_mi.data.FolderDataset`. The bank is cached in the run folder
-as ``data_cache.safetensors`` (tensors ``maps`` and, for conditional classes, ``patterns``, float16 in
-[0, 1]; metadata ``height_scale`` and ``count``). Each drawn item gets a random joint circular roll.
+``--procedural`` samples it from :class:`tilegen_mi.data.ProceduralDataset` (:func:`procedural_source`),
+``--data DIR`` reads a ``tilegen dataset`` folder via :class:`tilegen_mi.data.FolderDataset`. The bank is
+cached in the run folder as ``data_cache.safetensors`` (tensors ``maps`` and, for conditional classes,
+``patterns``, float16 in [0, 1]; metadata ``height_scale`` and ``count``): the first ``cache_size`` items.
+Each drawn item gets a random joint circular roll.
+
+A procedural bank can be refreshed (``--bank-refresh R``: R items per thousand images seen): replacement ``k``
+(k = 0, 1, ...) puts item ``cache_size + k`` of the same stream into slot ``k mod cache_size``, so the bank after
+``k`` replacements is a function of ``k`` alone (:meth:`MapBank.restore` rebuilds it on resume) and no item is
+drawn twice. A fixed bank of 2048 items is seen ~60 times per item by 120 kimg, and the discriminator learns it.
 """
 from __future__ import annotations
 
@@ -13,16 +19,20 @@ from ..classes import get_class
 from ..errors import InputError
 from .options import TrainingOptions
 
-__all__ = ["MapBank", "build_bank"]
+__all__ = ["MapBank", "build_bank", "procedural_source"]
 
 
 class MapBank:
     """In-memory training items: maps (N, C, R, R) and patterns (N, 1, R, R) or None, float16 in [0, 1]."""
 
-    def __init__(self, maps, patterns=None, height_scale: float | None = None):
+    def __init__(self, maps, patterns=None, height_scale: float | None = None, source=None):
         self.maps = maps.to(torch.float16)
         self.patterns = None if patterns is None else patterns.to(torch.float16)
         self.height_scale = height_scale
+        #: the item stream a refresh draws from (a ProceduralDataset whose first len(self) items are the bank)
+        self.source = source
+        #: replacements made so far (see the module docstring)
+        self.replaced = 0
 
     def __len__(self):
         return self.maps.shape[0]
@@ -41,6 +51,43 @@ class MapBank:
                 if pats is not None:
                     pats[i] = torch.roll(pats[i], s, dims=(1, 2))
         return maps.to(device), None if pats is None else pats.to(device)
+
+    def _put(self, k: int) -> None:
+        item = self.source[len(self) + k]
+        slot = k % len(self)
+        self.maps[slot] = torch.as_tensor(item["maps"]).clamp(0, 1).to(torch.float16)
+        if self.patterns is not None:
+            self.patterns[slot] = torch.as_tensor(item["pattern"]).clamp(0, 1).to(torch.float16)
+
+    def refresh(self, count: int) -> None:
+        """Replace the next ``count`` items by fresh ones from :attr:`source`."""
+        if count > 0 and self.source is None:
+            raise InputError("this training bank has no item source to refresh from: --bank-refresh needs "
+                             "--procedural data")
+        for _ in range(count):
+            self._put(self.replaced)
+            self.replaced += 1
+
+    @staticmethod
+    def held_items(size: int, replaced: int) -> list[int]:
+        """The stream index of the item in each of ``size`` slots after ``replaced`` replacements."""
+        return [s if replaced <= s else size + s + size * ((replaced - 1 - s) // size) for s in range(size)]
+
+    def restore(self, replaced: int) -> None:
+        """Bring a bank that holds the first ``len(self)`` items to its state after ``replaced`` replacements
+        (resampling each slot's latest item: at most ``len(self)`` items)."""
+        if replaced <= 0:
+            return
+        if self.replaced:
+            raise ValueError("restore() needs the initial bank")
+        if self.source is None:
+            raise InputError("the checkpoint's training bank was refreshed from procedural data, this run's "
+                             "bank has no such source; resume with the run's own options")
+        n = len(self)
+        for i in self.held_items(n, replaced):
+            if i >= n:
+                self._put(i - n)
+        self.replaced = int(replaced)
 
     def save(self, path):
         from ..nets.checkpoint import save_tensors
@@ -98,16 +145,23 @@ def build_bank(opts: TrainingOptions) -> MapBank:
         # the intensity is per pixel: resampling the maps from ds.res to res scales it by res / ds.res
         bank.height_scale = ds.height_scale * res / (ds.res or res)
     else:
-        from ..data import ProceduralDataset
-
-        fs = 1.0 if opts.feature_scale is None else float(opts.feature_scale)
-        ds = ProceduralDataset(cls, res, n, opts.seed, augment=True, feature_scale=fs,
-                               feature_scale_jitter=float(opts.feature_scale_jitter))
+        ds = procedural_source(opts)
         bank = MapBank.from_items((ds[i] for i in range(n)), n, f"sampling {cls} data", opts.conditional)
         # features fs times larger in pixels: the relief of a material sampled at res * fs
-        bank.height_scale = get_class(cls).height_scale_at(res * fs)
+        bank.height_scale = get_class(cls).height_scale_at(res * float(ds.feature_scale))
+        bank.source = ds
     exp_c = get_class(cls).channels
     if bank.maps.shape[1] != exp_c:
         raise InputError(f"training items have {bank.maps.shape[1]} channels, class {cls} needs {exp_c}: pass a "
                          f"{cls} dataset")
     return bank
+
+
+def procedural_source(opts: TrainingOptions):
+    """The procedural item stream of a ``--procedural`` run: its first ``cache_size`` items are the initial
+    bank, the rest feed ``--bank-refresh``."""
+    from ..data import ProceduralDataset
+
+    fs = 1.0 if opts.feature_scale is None else float(opts.feature_scale)
+    return ProceduralDataset(opts.material_class, opts.res, 2 ** 62, opts.seed, augment=True, feature_scale=fs,
+                             feature_scale_jitter=float(opts.feature_scale_jitter))

@@ -49,6 +49,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     noise.add_argument("--noise-per-layer", dest="noise_per_channel", action="store_const", const=False,
                        help="one noise strength per layer (the default)")
     p.add_argument("--cache-size", type=int, help=f"number of training items held in memory {_d('cache_size')}")
+    p.add_argument("--bank-refresh", type=float,
+                   help="procedural data: replace this many training items by freshly sampled ones per thousand "
+                        f"images seen, so the discriminator cannot learn a fixed set (also on --resume) "
+                        f"{_d('bank_refresh')}")
     p.add_argument("--seed", type=int, help=f"random seed {_d('seed')}")
     p.add_argument("--snap-min", type=float, help=f"minutes between checkpoints/sample sheets {_d('snap_min')}")
     p.add_argument("--log-every", type=int, help=f"iterations between stats lines {_d('log_every')}")

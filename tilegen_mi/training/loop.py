@@ -23,7 +23,7 @@ from ..errors import TrainingDiverged
 from ..output import OutputFolder
 from ..progress import progress
 from ..jsonio import write_json
-from .bank import MapBank, build_bank
+from .bank import MapBank, build_bank, procedural_source
 from .distributed import setup
 from .options import TrainingOptions
 from .trainer import Trainer
@@ -35,7 +35,10 @@ def load_or_build_bank(opts: TrainingOptions, out: Path, rank: int = 0) -> MapBa
     """The run's training set: ``out/data_cache.safetensors`` when present, else built (and cached by rank 0)."""
     cache = out / "data_cache.safetensors"
     if cache.is_file():
-        return MapBank.load(cache)
+        bank = MapBank.load(cache)
+        if opts.procedural and not opts.data:
+            bank.source = procedural_source(opts)
+        return bank
     bank = build_bank(opts)
     if rank == 0:
         bank.save(cache)

@@ -42,6 +42,8 @@ class TrainingOptions:
     ema_kimg: float = 2.5            # EMA half-life
     ema_rampup: float = 0.05         # EMA ramp-up (fraction of the images seen)
     cache_size: int = 2048           # training items held in memory
+    bank_refresh: float = 0.0        # procedural data: items of the bank replaced by fresh ones per kimg (0 = a
+    #                                  fixed bank; see tilegen_mi.training.bank)
     seed: int = 0
     snap_min: float = 5.0            # minutes between checkpoints and sample sheets
     log_every: int = 20              # iterations between stats lines
@@ -121,6 +123,11 @@ class TrainingOptions:
             raise InputError(f"--res must be a power of two >= 16 (16, 32, 64, 128, ...), got {self.res}")
         if self.feature_scale is not None and not 0.1 <= self.feature_scale <= 16:
             raise InputError(f"--feature-scale must be in [0.1, 16], got {self.feature_scale!r}")
+        if self.bank_refresh is None or not self.bank_refresh >= 0:
+            raise InputError(f"--bank-refresh must be >= 0 items per kimg (0 = a fixed bank), got {self.bank_refresh!r}")
+        if self.bank_refresh > 0 and self.data:
+            raise InputError(f"--bank-refresh {self.bank_refresh:g} needs --procedural data: the items of --data "
+                             f"{self.data} are fixed; drop --bank-refresh")
         if not self.feature_scale_jitter >= 1:
             raise InputError(f"--feature-scale-jitter must be >= 1 (1 = no jitter), got {self.feature_scale_jitter!r}")
         check_precision(self.precision)
@@ -165,9 +172,9 @@ RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "de
 #: an AMX CPU does not continue in emulated bf16 on an AVX2 one; ``minutes`` limits one invocation, so a
 #: state saved by a time-boxed run does not stop the next one after the same time)
 RESUME_MACHINE = ("precision", "minutes")
-# loss weights may also be changed on resume, and per-channel noise switched on; the run then follows the new
+# loss weights and the bank refresh rate may also be changed on resume, and per-channel noise switched on; the run then follows the new
 # recipe from that iteration on (recorded in options.json under recipe_changes)
-RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel")
+RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel", "bank_refresh")
 
 
 def default(name: str):

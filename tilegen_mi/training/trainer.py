@@ -87,6 +87,7 @@ class Trainer:
         self.gen = torch.Generator().manual_seed(opts.seed * 1000 + 17 + rank)
         self.it = 0
         self.nimg = 0
+        self.refresh_credit = 0.0  # bank items due (fractional part carried between iterations)
 
     @property
     def lazy_ratio(self) -> float:
@@ -123,6 +124,11 @@ class Trainer:
         self.discriminator_step(real, pat, stats)
         self.generator_step(pat, stats)
         self.nimg += b * self.world
+        if self.opts.bank_refresh > 0:
+            self.refresh_credit += self.opts.bank_refresh * b * self.world / 1000
+            due = int(self.refresh_credit)
+            self.bank.refresh(due)
+            self.refresh_credit -= due
         self.update_ema()
         self.it += 1
         return stats
@@ -230,7 +236,8 @@ class Trainer:
         meta = {"format": CHECKPOINT_FORMAT, "iteration": self.it, "nimg": self.nimg,
                 "kimg": self.nimg / 1000, "options": self.opts.to_json(), "G_config": self.G.cfg.to_dict(),
                 "D_config": self.D.cfg.to_dict(), "optG": mg, "optD": md, "rng": mr,
-                "material_class": self.opts.material_class, "precision_used": self.precision.to_json()}
+                "material_class": self.opts.material_class, "precision_used": self.precision.to_json(),
+                "bank_replaced": self.bank.replaced, "bank_refresh_credit": self.refresh_credit}
         return t, meta
 
     def save(self, out: Path):
@@ -304,6 +311,8 @@ class Trainer:
         optimizer_from_tensors(self.optD, "optD", t, meta["optD"])
         rng_from_tensors(t, meta["rng"], self.gen)
         self.it, self.nimg = int(meta["iteration"]), int(meta["nimg"])
+        self.bank.restore(int(meta.get("bank_replaced", 0)))
+        self.refresh_credit = float(meta.get("bank_refresh_credit", 0.0))
         for grp in self.optG.param_groups:
             grp["lr"] = self.opts.lr
         for grp in self.optD.param_groups:
