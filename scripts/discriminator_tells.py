@@ -12,9 +12,9 @@ samples for the same patterns (``fake``), then on samples with one part replaced
   samples, about 0 that it does not see it.
 
 ``recovered_*`` is the share of the real-fake gap that the swap closes (1: the swapped sample scores like the
-data). ``bank``: the mean logit on ``n`` items of the state's own training bank (procedural runs: the items its
-slots hold after the state's bank replacements), and ``memorised``, how far above the fresh items they score as a
-share of the real-fake gap (about 0: the discriminator judges its training items like any others; it grows as a
+data). ``bank``: the mean logit on ``--n-bank`` items of the state's own training bank (procedural runs: the items
+its slots hold after the state's bank replacements; default ``--n``), ``real_n_bank`` on as many fresh items, and
+``memorised``, how far above the fresh items the bank's score as a share of the real-fake gap (about 0: the discriminator judges its training items like any others; it grows as a
 fixed bank is learnt). ``noise``: per conv, the noise strength(s) and their size relative to the features they are added to
 (std of the feature map; noise is N(0, 1)). ``--figure PNG``: for the first state, data and samples side by
 side (height, its 3x3 detail, roughness), four patterns.
@@ -98,9 +98,12 @@ def noise_use(G, pats, n: int = 4) -> list:
     return out
 
 
-def tells(path: Path, n: int, batch: int = 32) -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+def tells(path: Path, n: int, batch: int = 32, n_bank: int | None = None) \
+        -> tuple[dict, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     G, D, meta, opts = load_models(path)
-    real, pats = fresh_items(opts, n)
+    n_bank = n if n_bank is None else n_bank
+    fresh_m, fresh_p = fresh_items(opts, max(n, n_bank))
+    real, pats = fresh_m[:n], None if fresh_p is None else fresh_p[:n]
     g = torch.Generator().manual_seed(3)
     with torch.no_grad():
         inputs = [(torch.randn(min(batch, n - i), G.z_dim, generator=g), None if pats is None else pats[i:i + batch],
@@ -114,12 +117,17 @@ def tells(path: Path, n: int, batch: int = 32) -> tuple[dict, torch.Tensor, torc
 
         rec = {"state": str(path), "kimg": round(float(meta["kimg"]), 3), "n": n, "real": round(score(real), 4),
                "fake": round(score(fake), 4)}
-        trained = bank_items(opts, meta, n)
+        trained = bank_items(opts, meta, n_bank)
+
+        def mean_logit(m, p):
+            return float(torch.cat([D(m[i:i + batch], None if p is None else p[i:i + batch]).float().flatten()
+                                    for i in range(0, m.shape[0], batch)]).mean())
+
         if trained is not None:
-            tm, tp = trained
-            rec["bank"] = round(float(torch.cat([D(tm[i:i + batch], None if tp is None else tp[i:i + batch]).float()
-                                                 .flatten() for i in range(0, tm.shape[0], batch)]).mean()), 4)
-            rec["memorised"] = round((rec["bank"] - rec["real"]) / (rec["real"] - rec["fake"]), 3) \
+            k = trained[0].shape[0]
+            rec["n_bank"], rec["bank"] = k, round(mean_logit(*trained), 4)
+            rec["real_n_bank"] = round(mean_logit(fresh_m[:k], None if fresh_p is None else fresh_p[:k]), 4)
+            rec["memorised"] = round((rec["bank"] - rec["real_n_bank"]) / (rec["real"] - rec["fake"]), 3) \
                 if abs(rec["real"] - rec["fake"]) > 1e-6 else None
         parts = {"albedo": slice(0, 3), "height": slice(3, 4), "roughness": slice(4, 5)}
         if real.shape[1] > 5:
@@ -167,6 +175,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("states", nargs="+", type=Path, help="compact training states or full checkpoints")
     ap.add_argument("--n", type=int, default=256, help="items and samples per state")
+    ap.add_argument("--n-bank", type=int, default=None,
+                    help="training-bank items (and as many fresh ones) for 'memorised' (default --n; the bank's "
+                         "size for all of it)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--figure", type=Path, default=None, help="PNG of data vs samples for the first state")
     args = ap.parse_args(argv)
@@ -175,7 +186,7 @@ def main(argv=None) -> int:
         for k, path in enumerate(args.states):
             if not path.is_file():
                 raise InputError(f"{path}: no such file; pass a compact state (tilegen train --export-state)")
-            rec, real, fake, _ = tells(path, args.n)
+            rec, real, fake, _ = tells(path, args.n, n_bank=args.n_bank)
             if k == 0 and args.figure:
                 figure(args.figure, real, fake)
             print(json.dumps(rec), flush=True)

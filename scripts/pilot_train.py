@@ -165,16 +165,21 @@ def pilot_config(name: str, args, out: Path) -> list[dict]:
 
 
 def plot(curves: dict, path: Path, cls: str, refs: dict | None = None, labels: dict | None = None) -> None:
-    """KID against training CPU-hours per configuration; ``refs`` ``{label: {key: value}}`` draws reference
+    """KID against training CPU-hours per configuration (of each point); ``refs`` ``{label: {key: value}}`` draws reference
     lines (e.g. the shipped model), ``labels`` renames configurations in the legend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # a curve continued under another configuration (a recipe change on resume) draws each part as its own line
+    parts = {}
+    for name, pts in curves.items():
+        for p in pts:
+            parts.setdefault(p.get("config", name), []).append(p)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, key in zip(axes, ("kid_filterbank", "kid_mapstats")):
-        for name, pts in curves.items():
+        for name, pts in parts.items():
             pts = [p for p in pts if p.get(key) is not None]
             if pts:
                 ax.plot([p["cpu_hours"] for p in pts], [p[key] for p in pts], "o-",

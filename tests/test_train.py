@@ -457,7 +457,9 @@ def test_discriminator_tells_script_swaps_parts_of_the_samples(tmp_path, capsys)
     assert rec["kimg"] > 0 and {"swap_albedo", "swap_height", "swap_roughness", "swap_height_detail",
                                 "swap_height_layout", f"swap_zero_noise_conv{n_convs - 1}",
                                 f"recovered_zero_noise_conv{n_convs - 2}"} <= set(rec)
-    assert rec["bank"] is not None and rec["memorised"] is not None
+    assert rec["n_bank"] == 8 and rec["memorised"] is not None
+    more = dt.tells(path, 4, batch=4, n_bank=6)[0]  # the bank comparison on its own sample size
+    assert more["n_bank"] == 6 and more["real"] == dt.tells(path, 4, batch=4)[0]["real"]
     assert len(rec["noise"]) == len(load_generator(out / "G_ema.safetensors")[0].convs)
     assert fake.shape == real.shape and pats.shape[0] == 8 and 0 <= float(fake.min()) <= float(fake.max()) <= 1
     assert rec == dt.tells(path, 8, batch=4)[0]  # deterministic
