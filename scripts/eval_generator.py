@@ -344,7 +344,8 @@ def _feature_scale(cls: str, res: int, capture_scale: bool, feature_scale: float
 
 def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0,
              res: int | None = None, capture_scale: bool = False, kid_only: bool = False,
-             feature_scale: float | None = None, real_contrast: bool = False, zero_noise: tuple = ()) -> dict:
+             feature_scale: float | None = None, real_contrast: bool = False, zero_noise: tuple = (),
+             field_scale: float = 1.0) -> dict:
     """Metrics of one model. ``res``: evaluation resolution (default the model's training resolution; the
     generators are fully convolutional). ``capture_scale``: held-out data drawn at the class's capture-scale
     feature size for ``res`` (:meth:`tilegen_mi.classes.MaterialClass.feature_scale_at`), the scale that
@@ -352,7 +353,9 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
     the KID numbers (the cheap curve a training pilot needs). ``feature_scale``: that scale instead (e.g. the
     training scale of a 128² model, 3 for tile, for 256² maps whose features keep their size in pixels:
     1.5). ``zero_noise``: indices of synthesis convs whose learned noise strengths are set to 0 first (a
-    diagnostic: which layers' noise a KID owes to; the result records them)."""
+    diagnostic: which layers' noise a KID owes to; the result records them). ``field_scale``: unconditional
+    models, the spatial latent field multiplied by this (its projection's weights scaled, the bias kept; a
+    diagnostic: how much of a KID the field's large-scale variation carries)."""
     from tilegen_mi.classes import get_class
 
     t0 = time.time()
@@ -362,6 +365,12 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
             raise SystemExit(f"--zero-noise {i}: the model has convs 0-{len(G.convs) - 1}")
         with torch.no_grad():
             G.convs[i].noise.weight.zero_()
+    if field_scale != 1.0:
+        if getattr(G, "latent_proj", None) is None:
+            raise SystemExit(f"--field-scale {field_scale:g}: the model has no spatial latent field (conditional, "
+                             f"or trained with spatial_latent 0)")
+        with torch.no_grad():
+            G.latent_proj.weight.mul_(field_scale)
     cfg = G.cfg
     cls = cfg.material_class or name
     res = int(res or cfg.res)
@@ -372,6 +381,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
               "train_res": cfg.res, "feature_scale": fs, "conditional": cfg.conditional}
     if zero_noise:
         result["zero_noise"] = list(zero_noise)
+    if field_scale != 1.0:
+        result["field_scale"] = field_scale
 
     # held-out reference data
     ref_maps, ref_pats, ref_kinds = heldout_items(cls, res, n_kid, HELD_OUT, fs)
@@ -547,13 +558,16 @@ def main(argv=None) -> int:
                     help="the sheet shows each pattern's held-out procedural material before its samples")
     ap.add_argument("--zero-noise", default="", metavar="I,J",
                     help="diagnostic: set the noise strengths of these synthesis convs to 0 before evaluating")
+    ap.add_argument("--field-scale", type=float, default=1.0, metavar="S",
+                    help="diagnostic (unconditional models): multiply the spatial latent field by S before "
+                         "evaluating")
     args = ap.parse_args(argv)
     try:
         args.zero_noise = tuple(int(i) for i in args.zero_noise.split(",") if i.strip())
     except ValueError:
         ap.error(f"--zero-noise {args.zero_noise!r}: expected comma-separated conv indices, e.g. 7 or 6,7")
-    if args.zero_noise and (args.sheet or args.sheets or not args.kid_only):
-        ap.error("--zero-noise is a KID diagnostic: use it with --kid-only and without sheets")
+    if (args.zero_noise or args.field_scale != 1.0) and (args.sheet or args.sheets or not args.kid_only):
+        ap.error("--zero-noise and --field-scale are KID diagnostics: use them with --kid-only and without sheets")
     torch.set_num_threads(args.threads)
     from tilegen_mi.paths import weights_dir
 
@@ -568,7 +582,8 @@ def main(argv=None) -> int:
     for c in classes:
         r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big, res=args.res,
                      capture_scale=args.capture_scale, kid_only=args.kid_only, feature_scale=args.feature_scale,
-                     real_contrast=args.real_contrast, zero_noise=args.zero_noise)
+                     real_contrast=args.real_contrast, zero_noise=args.zero_noise,
+                     field_scale=args.field_scale)
         big = r.pop("_big_maps", None)
         if big is not None and args.save_big:
             from tilegen_mi.maps.io import save_material

@@ -490,3 +490,23 @@ def test_kind_coverage_counts_each_sample_as_its_nearest_data_kind():
     maps, pats, kinds = ev.heldout_items("stone", 32, 6)
     assert maps.shape == (6, 5, 32, 32) and pats is None and set(kinds) <= {
         "concrete", "granite", "sandstone", "slate", "marble", "plaster"}
+
+
+def test_eval_field_scale_diagnostic_changes_only_the_field(tmp_path):
+    """eval_generator --field-scale: 1 is the plain evaluation, 0 removes the unconditional spatial latent
+    field (another KID, recorded), and a model without a field is refused with a message."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import eval_generator as ev
+
+    _, out = _run(tmp_path, "stone", _opts("stone"), 2)
+    kw = dict(n_kid=8, n_pat=2, n_z=2, big=False, kid_only=True)
+    plain = ev.evaluate("stone", str(out / "G_ema.safetensors"), **kw)
+    assert ev.evaluate("stone", str(out / "G_ema.safetensors"), field_scale=1.0, **kw)["kid_filterbank"] == \
+        plain["kid_filterbank"] and "field_scale" not in plain
+    no_field = ev.evaluate("stone", str(out / "G_ema.safetensors"), field_scale=0.0, **kw)
+    assert no_field["field_scale"] == 0.0 and no_field["kid_filterbank"] != plain["kid_filterbank"]
+    _, tile = _run(tmp_path, "tile", _opts("tile"), 1)
+    with pytest.raises(SystemExit, match="no spatial latent field"):
+        ev.evaluate("tile", str(tile / "G_ema.safetensors"), field_scale=0.5, **kw)
