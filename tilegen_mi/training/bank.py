@@ -9,7 +9,8 @@ Each drawn item gets a random joint circular roll.
 A procedural bank can be refreshed (``--bank-refresh R``: R items per thousand images seen): replacement ``k``
 (k = 0, 1, ...) puts item ``cache_size + k`` of the same stream into slot ``k mod cache_size``, so the bank after
 ``k`` replacements is a function of ``k`` alone (:meth:`MapBank.restore` rebuilds it on resume) and no item is
-drawn twice. A fixed bank of 2048 items is seen ~60 times per item by 120 kimg, and the discriminator learns it.
+drawn twice. (With a fixed bank of 2048 items, each is seen ~60 times by 120 kimg; the stone run's discriminator had
+begun to tell its bank from fresh items by then: docs/generator.md.)
 """
 from __future__ import annotations
 

@@ -124,7 +124,8 @@ class TrainingOptions:
         if self.feature_scale is not None and not 0.1 <= self.feature_scale <= 16:
             raise InputError(f"--feature-scale must be in [0.1, 16], got {self.feature_scale!r}")
         if self.bank_refresh is None or not self.bank_refresh >= 0:
-            raise InputError(f"--bank-refresh must be >= 0 items per kimg (0 = a fixed bank), got {self.bank_refresh!r}")
+            raise InputError(f"--bank-refresh must be >= 0 items per kimg (0 = a fixed bank), got "
+                             f"{self.bank_refresh!r}")
         if self.bank_refresh > 0 and self.data:
             raise InputError(f"--bank-refresh {self.bank_refresh:g} needs --procedural data: the items of --data "
                              f"{self.data} are fixed; drop --bank-refresh")
@@ -172,8 +173,8 @@ RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "de
 #: an AMX CPU does not continue in emulated bf16 on an AVX2 one; ``minutes`` limits one invocation, so a
 #: state saved by a time-boxed run does not stop the next one after the same time)
 RESUME_MACHINE = ("precision", "minutes")
-# loss weights and the bank refresh rate may also be changed on resume, and per-channel noise switched on; the run then follows the new
-# recipe from that iteration on (recorded in options.json under recipe_changes)
+# loss weights and the bank refresh rate may also be changed on resume, and per-channel noise switched on; the run
+# then follows the new recipe from that iteration on (recorded in options.json under recipe_changes)
 RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel", "bank_refresh")
 
 
