@@ -14,9 +14,10 @@ samples for the same patterns (``fake``), then on samples with one part replaced
 ``recovered_*`` is the share of the real-fake gap that the swap closes (1: the swapped sample scores like the
 data). ``bank``: the mean logit on ``--n-bank`` items of the state's own training bank (procedural runs: the items
 its slots hold after the state's bank replacements; default ``--n``), ``real_n_bank`` on as many fresh items, and
-``memorised``, how far above the fresh items the bank's score as a share of the real-fake gap (about 0: the discriminator judges its training items like any others; it grows as a
-fixed bank is learnt). ``noise``: per conv, the noise strength(s) and their size relative to the features they are added to
-(std of the feature map; noise is N(0, 1)). ``--figure PNG``: for the first state, data and samples side by
+``memorised``, how far above the fresh items the bank's score as a share of the real-fake gap (about 0: the
+discriminator judges its training items like any others; it grows as a fixed bank is learnt). ``noise``: per conv,
+the noise strength(s) and their size relative to the features they are added to (std of the feature map; noise is
+N(0, 1)). ``--figure PNG``: for the first state, data and samples side by
 side (height, its 3x3 detail, roughness), four patterns.
 
     python scripts/discriminator_tells.py tilegen_mi/weights/resume/pilot/tile_cb2048_res128_g1.6.safetensors
@@ -24,6 +25,7 @@ side (height, its 3x3 detail, roughness), four patterns.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -31,7 +33,6 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from tilegen_mi.data import ProceduralDataset
 from tilegen_mi.errors import InputError
 from tilegen_mi.nets.checkpoint import load_tensors
 from tilegen_mi.training.options import TrainingOptions
@@ -57,12 +58,16 @@ def load_models(path: Path):
     return G.eval().requires_grad_(False), D.eval().requires_grad_(False), meta, opts
 
 
-def fresh_items(opts: TrainingOptions, n: int):
-    fs = float(opts.feature_scale or 1.0)
-    ds = ProceduralDataset(opts.material_class, opts.res, n, FRESH_SEED, augment=True, feature_scale=fs,
-                           feature_scale_jitter=float(opts.feature_scale_jitter))
-    bank = MapBank.from_items((ds[i] for i in range(n)), n, "fresh procedural items", bool(opts.conditional))
+def _items(opts: TrainingOptions, index, desc: str, seed: int | None = None):
+    """Items ``index`` of the run's procedural stream (of another ``seed``: fresh items of the same distribution)."""
+    src = procedural_source(opts if seed is None else dataclasses.replace(opts, seed=seed))
+    index = list(index)
+    bank = MapBank.from_items((src[i] for i in index), len(index), desc, bool(opts.conditional))
     return bank.maps.float(), None if bank.patterns is None else bank.patterns.float()
+
+
+def fresh_items(opts: TrainingOptions, n: int):
+    return _items(opts, range(n), "fresh procedural items", FRESH_SEED)
 
 
 def bank_items(opts: TrainingOptions, meta: dict, n: int):
@@ -71,10 +76,8 @@ def bank_items(opts: TrainingOptions, meta: dict, n: int):
     if not opts.procedural or opts.data:
         return None
     held = MapBank.held_items(int(opts.cache_size), int(meta.get("bank_replaced", 0)))
-    src = procedural_source(opts)
-    index = [held[s] for s in torch.linspace(0, len(held) - 1, min(n, len(held))).long().tolist()]
-    bank = MapBank.from_items((src[i] for i in index), len(index), "training-bank items", bool(opts.conditional))
-    return bank.maps.float(), None if bank.patterns is None else bank.patterns.float()
+    slots = torch.linspace(0, len(held) - 1, min(n, len(held))).long().tolist()
+    return _items(opts, (held[s] for s in slots), "training-bank items")
 
 
 def box_mean(x: torch.Tensor, k: int = 3) -> torch.Tensor:
@@ -111,18 +114,16 @@ def tells(path: Path, n: int, batch: int = 32, n_bank: int | None = None) \
         generate = lambda: torch.cat([G(z, p, noise=nz) for z, p, nz in inputs])  # noqa: E731
         fake = generate()
 
-        def score(x):
-            return float(torch.cat([D(x[i:i + batch], None if pats is None else pats[i:i + batch]).float().flatten()
-                                    for i in range(0, n, batch)]).mean())
-
-        rec = {"state": str(path), "kimg": round(float(meta["kimg"]), 3), "n": n, "real": round(score(real), 4),
-               "fake": round(score(fake), 4)}
-        trained = bank_items(opts, meta, n_bank)
-
         def mean_logit(m, p):
             return float(torch.cat([D(m[i:i + batch], None if p is None else p[i:i + batch]).float().flatten()
                                     for i in range(0, m.shape[0], batch)]).mean())
 
+        def score(x):
+            return mean_logit(x, pats)
+
+        rec = {"state": str(path), "kimg": round(float(meta["kimg"]), 3), "n": n, "real": round(score(real), 4),
+               "fake": round(score(fake), 4)}
+        trained = bank_items(opts, meta, n_bank)
         if trained is not None:
             k = trained[0].shape[0]
             rec["n_bank"], rec["bank"] = k, round(mean_logit(*trained), 4)

@@ -165,8 +165,8 @@ def pilot_config(name: str, args, out: Path) -> list[dict]:
 
 
 def plot(curves: dict, path: Path, cls: str, refs: dict | None = None, labels: dict | None = None) -> None:
-    """KID against training CPU-hours per configuration (of each point); ``refs`` ``{label: {key: value}}`` draws reference
-    lines (e.g. the shipped model), ``labels`` renames configurations in the legend."""
+    """KID against training CPU-hours per configuration (each point's own); ``refs`` ``{label: {key: value}}``
+    draws reference lines (e.g. the shipped model), ``labels`` renames configurations in the legend."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -134,7 +134,7 @@ def test_refreshed_bank_is_a_function_of_its_replacement_count():
     opts = _opts("stone", cache_size=3)
     first = T.build_bank(opts)
     live = T.MapBank(first.maps.clone(), None, first.height_scale, first.source)
-    for step, count in enumerate([1, 2, 0, 3, 1]):  # 7 replacements: slot 0 twice more, then 1 and 2
+    for count in [1, 2, 0, 3, 1]:  # 7 replacements: slot 0 twice more, then 1 and 2
         live.refresh(count)
         again = T.MapBank(first.maps.clone(), None, first.height_scale, first.source)
         again.restore(live.replaced)
