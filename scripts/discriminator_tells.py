@@ -9,7 +9,10 @@ samples for the same patterns (``fake``), then on samples with one part replaced
 * ``swap_height_layout``: the data's coarse height under the sample's fine detail;
 * ``zero_noise_conv<k>`` (the last two synthesis convs): the same samples (same z and noise) with that conv's
   noise strengths set to 0: a positive ``recovered_*`` means the discriminator holds that noise against the
-  samples, about 0 that it does not see it.
+  samples, about 0 that it does not see it;
+* ``zero_field`` (unconditional models): the same samples with the spatial latent field's projection set to 0 (as
+  ``eval_generator --field-scale 0``): a positive ``recovered_zero_field`` means the discriminator holds what the
+  field paints against the samples.
 
 ``recovered_*`` is the share of the real-fake gap that the swap closes (1: the swapped sample scores like the
 data). ``bank``: the mean logit on ``--n-bank`` items of the state's own training bank (procedural runs: the items
@@ -143,11 +146,13 @@ def tells(path: Path, n: int, batch: int = 32, n_bank: int | None = None) \
             x = fake.clone()
             x[:, 3:4] = h.clamp(0, 1)
             swapped[name] = score(x)
-        for k in range(max(0, len(G.convs) - 2), len(G.convs)):
-            w = G.convs[k].noise.weight
+        zeroed = {f"zero_noise_conv{k}": G.convs[k].noise.weight for k in range(max(0, len(G.convs) - 2), len(G.convs))}
+        if getattr(G, "latent_proj", None) is not None:
+            zeroed["zero_field"] = G.latent_proj.weight
+        for name, w in zeroed.items():
             kept = w.clone()
             w.zero_()
-            swapped[f"zero_noise_conv{k}"] = score(generate())
+            swapped[name] = score(generate())
             w.copy_(kept)
         gap = rec["real"] - rec["fake"]
         for name, v in swapped.items():

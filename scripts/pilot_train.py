@@ -30,8 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: name -> (how it starts, options). "fresh": a new run, created with the options. "state": resumed from a
 #: compact state (``--from-state FILE``, default the class's committed state) with the options as recipe
-#: changes (``tilegen train --resume`` accepts the loss weights, the learning rate and the bank refresh rate;
-#: options.json records them).
+#: changes (``tilegen train --resume`` accepts the loss weights, the learning rate, the bank refresh rate and
+#: the EMA half-life; options.json records them).
 CONFIGS = {
     "state_cb1024_128": ("state", []),
     # the 16-channel recipe continued from one of its own states at a quarter of the learning rate
@@ -45,6 +45,9 @@ CONFIGS = {
     # ... or with 256 of the 2048 training items replaced by fresh procedural ones per kimg (each item is then
     # seen about 4 times instead of ~60 times by 120 kimg: the discriminator cannot learn the bank)
     "cb2048_res128_nc_rf256": ("state", ["--bank-refresh", "256"]),
+    # ... and with a 10-kimg half-life for the generator's moving average (4x the default 2.5 at batch 8): only
+    # G_ema changes, the average over a longer stretch of training
+    "cb2048_res128_nc_rf256_ema10": ("state", ["--bank-refresh", "256", "--ema-kimg", "10"]),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
     # the recipe of the first model through the gate (tile, 68 kimg), started fresh for the next class
     "cb2048_res128_nc_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",

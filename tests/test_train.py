@@ -128,6 +128,30 @@ def test_resume_is_bit_exact(tmp_path, cls, extra, replaced):
     assert [json.loads(s)["it"] for s in lines] == [2, 4, 6]
 
 
+def test_resume_with_another_ema_half_life_changes_only_g_ema(tmp_path):
+    """--ema-kimg on resume is a recipe change: G, D and their optimisers train exactly as without it, G_ema
+    follows the new half-life from the resumed iteration on, and options.json records the change."""
+    from tilegen_mi.training.options import COMMAND_LINE, resolve_options
+
+    opts = _opts("stone", ema_rampup=0.0)
+    _run(tmp_path, "same", opts, 3)
+    _run(tmp_path, "same", opts, 6, resume=True)
+    _, out = _run(tmp_path, "longer", opts, 3)
+    args = argparse.Namespace(material_class="stone", out=str(out), resume=True, data=None, procedural=True,
+                              from_state=None, **{k: None for k in COMMAND_LINE})
+    o = resolve_options(argparse.Namespace(**{**vars(args), "ema_kimg": opts.ema_kimg * 8}))
+    assert o.ema_kimg == opts.ema_kimg * 8 and o.recipe_changes == [{"options": {"ema_kimg": o.ema_kimg}}]
+    T.train(o, out, resume=True, max_iters=6, quiet=True)
+    a, _ = load_tensors(tmp_path / "same" / "checkpoint.safetensors")
+    b, _ = load_tensors(out / "checkpoint.safetensors")
+    differ = {k.split(".")[0] for k in a if not torch.equal(a[k], b[k])}
+    assert differ == {"G_ema"}
+    d = json.loads((out / "options.json").read_text())
+    assert d["ema_kimg"] == o.ema_kimg and d["recipe_changes"][0]["options"] == {"ema_kimg": o.ema_kimg}
+    with pytest.raises(ValueError, match="--ema-kimg must be a positive"):
+        resolve_options(argparse.Namespace(**{**vars(args), "ema_kimg": 0.0}))
+
+
 def test_refreshed_bank_is_a_function_of_its_replacement_count():
     """k replacements put item N + k of the stream into slot k mod N; restore() rebuilds any count from the
     initial bank, across wrap-arounds, and every refreshed item is new."""

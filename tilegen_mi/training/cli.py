@@ -53,6 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="procedural data: replace this many training items by freshly sampled ones per thousand "
                         f"images seen, so the discriminator cannot learn a fixed set (also on --resume) "
                         f"{_d('bank_refresh')}")
+    p.add_argument("--ema-kimg", type=float,
+                   help="half-life, in thousands of images, of the moving average G_ema of the generator (the model "
+                        f"that is exported and sampled; training itself does not change; also on --resume) {_d('ema_kimg')}")
     p.add_argument("--seed", type=int, help=f"random seed {_d('seed')}")
     p.add_argument("--snap-min", type=float, help=f"minutes between checkpoints/sample sheets {_d('snap_min')}")
     p.add_argument("--log-every", type=int, help=f"iterations between stats lines {_d('log_every')}")

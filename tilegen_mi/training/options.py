@@ -2,8 +2,8 @@
 
 A run's resolved options are written to ``RUN_DIR/options.json`` (the dataclass fields in field order;
 ``recipe_changes`` only once there are some) and read back on ``--resume``. On resume only the schedule
-(:data:`RESUME_OVERRIDABLE`) and the loss weights (:data:`RESUME_RECIPE`) may change; a changed loss weight
-is recorded in ``recipe_changes`` with the iteration it takes effect at.
+(:data:`RESUME_OVERRIDABLE`) and the recipe (:data:`RESUME_RECIPE`: loss weights, learning rate, bank refresh,
+EMA half-life) may change; a change is recorded in ``recipe_changes`` with the iteration it takes effect at.
 
 A ``--snap-min`` longer than a quarter of a ``--minutes`` run is not refused: checkpoints are then written every
 quarter of the run (:func:`tilegen_mi.training.loop.snap_seconds`), so a killed run loses at most that much;
@@ -39,7 +39,7 @@ class TrainingOptions:
     r1_every: int = 16               # lazy R1 interval (iterations)
     shift_weight: float = 1.0        # L_shift weight per iteration
     shift_every: int = 4             # L_shift interval (iterations)
-    ema_kimg: float = 2.5            # EMA half-life
+    ema_kimg: float = 2.5            # half-life of G_ema, thousands of images
     ema_rampup: float = 0.05         # EMA ramp-up (fraction of the images seen)
     cache_size: int = 2048           # training items held in memory
     bank_refresh: float = 0.0        # procedural data: items of the bank replaced by fresh ones per kimg (0 = a
@@ -115,7 +115,7 @@ class TrainingOptions:
 
         for name in ("batch", "res", "cache_size", "log_every"):
             positive(name, getattr(self, name), "integer")
-        for name in ("kimg", "lr", "snap_min"):
+        for name in ("kimg", "lr", "snap_min", "ema_kimg"):
             positive(name, getattr(self, name))
         if self.minutes is not None:
             positive("minutes", self.minutes)
@@ -173,9 +173,10 @@ RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "de
 #: an AMX CPU does not continue in emulated bf16 on an AVX2 one; ``minutes`` limits one invocation, so a
 #: state saved by a time-boxed run does not stop the next one after the same time)
 RESUME_MACHINE = ("precision", "minutes")
-# loss weights and the bank refresh rate may also be changed on resume, and per-channel noise switched on; the run
-# then follows the new recipe from that iteration on (recorded in options.json under recipe_changes)
-RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel", "bank_refresh")
+# loss weights, the learning rate, the bank refresh rate and the EMA half-life may also be changed on resume, and
+# per-channel noise switched on; the run then follows the new recipe from that iteration on (recorded in
+# options.json under recipe_changes)
+RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel", "bank_refresh", "ema_kimg")
 
 
 def default(name: str):
