@@ -490,6 +490,36 @@ def test_discriminator_tells_script_swaps_parts_of_the_samples(tmp_path, capsys)
     assert dt.main([str(path), "--n", "4", "--figure", str(tmp_path / "f.png")]) == 0
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["n"] == 4 and (tmp_path / "f.png").is_file()
     assert dt.main([str(tmp_path / "missing.safetensors")]) == 2
+    assert "swap_zero_field" not in rec  # a conditional model has no spatial latent field
+    _, out = _run(tmp_path, "stone", _opts("stone"), 2)
+    assert "recovered_zero_field" in dt.tells(export_state(out, tmp_path / "stone.safetensors"), 4, batch=4)[0]
+
+
+def test_average_generators_script_means_every_float_tensor(tmp_path, capsys):
+    """scripts/average_generators.py: the mean of every floating-point tensor of one run's generator files;
+    one-line errors for a single file or files of different configurations."""
+    import shutil
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import average_generators as ag
+
+    opts = _opts("stone")
+    _, out = _run(tmp_path, "run", opts, 2)
+    for n in ("safetensors", "json"):
+        shutil.copy2(out / f"G_ema.{n}", tmp_path / f"early.{n}")
+    _run(tmp_path, "run", opts, 4, resume=True)
+    files = [tmp_path / "early.safetensors", out / "G_ema.safetensors"]
+    assert ag.main([str(tmp_path / "avg.safetensors")] + [str(f) for f in files]) == 0
+    (a, _), (b, _), (m, meta) = (load_tensors(f) for f in files + [tmp_path / "avg.safetensors"])
+    assert meta["averaged"] == [str(f) for f in files] and meta["kimg"] == load_tensors(files[1])[1]["kimg"]
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+    assert all(torch.allclose(m[k], (a[k] + b[k]) / 2, atol=1e-7) if a[k].is_floating_point() else torch.equal(m[k], b[k])
+               for k in a)
+    assert ag.main([str(tmp_path / "x.safetensors"), str(files[0])]) == 2
+    _, tile = _run(tmp_path, "tile", _opts("tile"), 2)
+    assert ag.main([str(tmp_path / "x.safetensors"), str(files[0]), str(tile / "G_ema.safetensors")]) == 2
+    assert "average files of one run only" in capsys.readouterr().err
 
 
 def test_kind_coverage_counts_each_sample_as_its_nearest_data_kind():

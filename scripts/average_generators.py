@@ -1,0 +1,59 @@
+"""Average the weights of several generator files of one training run (e.g. its snapshots) into one file.
+
+A uniform average of the EMA generators written over a stretch of training is what a longer ``--ema-kimg`` would
+have produced, give or take the weighting: a cheap way to see, from snapshots already on disk, whether a longer
+half-life helps before a run is switched to it. Floating-point tensors (weights, noise strengths, ``w_avg``)
+are averaged; the output's metadata is the last file's, with the averaged files listed under ``averaged``.
+
+    python scripts/average_generators.py OUT.safetensors runs/pilot_stone/RUN.snapshots/cpu0*.safetensors
+    python scripts/eval_generator.py --class stone --model OUT.safetensors --res 128 --capture-scale --kid-only
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import torch
+
+from tilegen_mi.errors import InputError, OutputError
+from tilegen_mi.nets.checkpoint import load_generator, save_generator
+from tilegen_mi.output import check_output_file
+
+
+def average(paths: list[Path]):
+    """(G, meta): the generator of the last file with every floating-point tensor replaced by the mean over all."""
+    loaded = [load_generator(p) for p in paths]
+    G, meta = loaded[-1]
+    for p, (g, m) in zip(paths, loaded):
+        if m["config"] != meta["config"]:
+            raise InputError(f"{p}: another generator configuration than {paths[-1]}; average files of one run only")
+    states = [g.state_dict() for g, _ in loaded]
+    G.load_state_dict({k: torch.stack([s[k] for s in states]).mean(0) if v.is_floating_point() else v
+                       for k, v in states[-1].items()})
+    return G, meta
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("out", type=Path, help="the averaged generator file to write (.safetensors)")
+    ap.add_argument("generators", nargs="+", type=Path, help="generator files of one run, oldest first")
+    args = ap.parse_args(argv)
+    try:
+        if args.out.suffix != ".safetensors":
+            raise InputError(f"{args.out}: the output must be a .safetensors file")
+        if len(args.generators) < 2:
+            raise InputError("give at least two generator files to average")
+        check_output_file(args.out, "OUT")
+        G, meta = average(args.generators)
+    except (InputError, OutputError, FileNotFoundError) as e:
+        print(f"average_generators: {e}", file=sys.stderr)
+        return 2
+    keep = {k: meta[k] for k in ("kimg", "iteration") if k in meta}
+    save_generator(args.out, G, {**keep, "averaged": [str(p) for p in args.generators]})
+    print(f"{args.out}: average of {len(args.generators)} generators (last at {meta.get('kimg')} kimg)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
