@@ -4,6 +4,8 @@ A uniform average of the EMA generators written over a stretch of training is wh
 have produced, give or take the weighting: a cheap way to see, from snapshots already on disk, whether a longer
 half-life helps before a run is switched to it. Floating-point tensors (weights, noise strengths, ``w_avg``)
 are averaged; the output's metadata is the last file's, with the averaged files listed under ``averaged``.
+``--field-scale S`` (unconditional models) then multiplies the spatial latent field's effect by S
+(:meth:`~tilegen_mi.nets.generator.TileGenerator.scale_field`), recorded as ``field_scale``.
 
     python scripts/average_generators.py OUT.safetensors runs/pilot_stone/RUN.snapshots/cpu0*.safetensors
     python scripts/eval_generator.py --class stone --model OUT.safetensors --res 128 --capture-scale --kid-only
@@ -38,6 +40,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("out", type=Path, help="the averaged generator file to write (.safetensors)")
     ap.add_argument("generators", nargs="+", type=Path, help="generator files of one run, oldest first")
+    ap.add_argument("--field-scale", type=float, default=1.0, metavar="S",
+                    help="multiply the result's spatial latent field by S (unconditional models; default 1)")
     args = ap.parse_args(argv)
     try:
         if args.out.suffix != ".safetensors":
@@ -46,11 +50,16 @@ def main(argv=None) -> int:
             raise InputError("give at least two generator files to average")
         check_output_file(args.out, "OUT")
         G, meta = average(args.generators)
+        if args.field_scale != 1.0:
+            G.scale_field(args.field_scale)
     except (InputError, OutputError, FileNotFoundError) as e:
         print(f"average_generators: {e}", file=sys.stderr)
         return 2
     keep = {k: meta[k] for k in ("kimg", "iteration") if k in meta}
-    save_generator(args.out, G, {**keep, "averaged": [str(p) for p in args.generators]})
+    extra = {**keep, "averaged": [str(p) for p in args.generators]}
+    if args.field_scale != 1.0:
+        extra["field_scale"] = args.field_scale
+    save_generator(args.out, G, extra)
     print(f"{args.out}: average of {len(args.generators)} generators (last at {meta.get('kimg')} kimg)")
     return 0
 

@@ -34,6 +34,10 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   nearest reference item in the standardised features of both sets; the samples' shares per kind next to
   the data's, their total variation, and the same for the floor set (:func:`kind_coverage`). A prior that
   drops or over-draws a kind shows here even when its KID is low.
+* ``repetition`` (unconditional; with ``--kid-only`` only under ``--repetition``): how much 4x-size samples
+  repeat their training-size layout (:func:`period_correlation` of 8x8-block means at a shift of one training
+  size: 0 none, 1 exact), next to held-out procedural items of that size; the learned constant is tiled, so
+  only the spatial latent field varies the layout.
 * ``real_contrast`` (tile; with ``--kid-only`` only under ``--real-contrast``): for each real tile photo with
   a pattern, the fraction of 16 random draws with that pattern at 256² whose flash render keeps the photo's
   brick/grout contrast as gate item (2) counts it (:func:`real_contrast_coverage`); a capture starts from
@@ -65,6 +69,7 @@ import torch
 import torch.nn.functional as F
 
 from tilegen_mi.data import item_seed, sample_material
+from tilegen_mi.errors import InputError
 from tilegen_mi.maps.color import tonemap
 from tilegen_mi.tiling import block_seam_ratios
 from tilegen_mi.nets import load_generator
@@ -245,6 +250,28 @@ def kid(fx: torch.Tensor, fy: torch.Tensor) -> float:
     return float(sxx + syy - 2 * kxy.mean())
 
 
+def period_correlation(x: torch.Tensor, period: int, cell: int = 8) -> float:
+    """How much maps (B, C, H, W) repeat with ``period`` pixels: the maps averaged over ``cell`` x ``cell``
+    blocks (the layout, not the grain), each channel standardised, correlated with themselves shifted by
+    ``period`` along x and along y; the mean over channels, both axes and the batch. About 0 for a layout
+    that does not repeat, 1 for one that repeats exactly."""
+    y = F.avg_pool2d(x.float(), cell)
+    y = (y - y.mean((2, 3), keepdim=True)) / y.std(dim=(2, 3), keepdim=True, unbiased=False).clamp_min(1e-6)
+    k = period // cell
+    return float(torch.stack([(y * torch.roll(y, k, d)).mean((2, 3)) for d in (2, 3)]).mean())
+
+
+def layout_repetition(G, cls: str, res: int, fs: float, n: int = 16, seed: int = 0, factor: int = 4) -> dict:
+    """Unconditional models: :func:`period_correlation` of ``factor * res`` square samples at a shift of the
+    training size (the learned constant is tiled, so only the spatial latent field keeps their layout from
+    repeating), next to held-out procedural items of that size at the same feature scale."""
+    size, period = factor * res, G.cfg.res
+    gen = torch.cat([gen_maps(G, seed * 100000 + 50000 + i, size=size)[0] for i in range(n)])
+    data = heldout_items(cls, size, n, HELD_OUT, fs)[0]
+    return {"size": size, "period": period, "n": n, "samples": round(period_correlation(gen, period), 4),
+            "data": round(period_correlation(data, period), 4)}
+
+
 def kid_robust(fx: torch.Tensor, fy: torch.Tensor, trim: float = 0.1, halves: int = 8, seed: int = 0) -> dict:
     """How much a KID owes to a few samples, and how noisy it is at this n.
 
@@ -345,7 +372,7 @@ def _feature_scale(cls: str, res: int, capture_scale: bool, feature_scale: float
 def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0,
              res: int | None = None, capture_scale: bool = False, kid_only: bool = False,
              feature_scale: float | None = None, real_contrast: bool = False, zero_noise: tuple = (),
-             field_scale: float = 1.0) -> dict:
+             field_scale: float = 1.0, repetition: bool = False) -> dict:
     """Metrics of one model. ``res``: evaluation resolution (default the model's training resolution; the
     generators are fully convolutional). ``capture_scale``: held-out data drawn at the class's capture-scale
     feature size for ``res`` (:meth:`tilegen_mi.classes.MaterialClass.feature_scale_at`), the scale that
@@ -366,11 +393,10 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         with torch.no_grad():
             G.convs[i].noise.weight.zero_()
     if field_scale != 1.0:
-        if getattr(G, "latent_proj", None) is None:
-            raise SystemExit(f"--field-scale {field_scale:g}: the model has no spatial latent field (conditional, "
-                             f"or trained with spatial_latent 0)")
-        with torch.no_grad():
-            G.latent_proj.weight.mul_(field_scale)
+        try:
+            G.scale_field(field_scale)
+        except InputError as e:
+            raise SystemExit(f"--field-scale: {e}") from e
     cfg = G.cfg
     cls = cfg.material_class or name
     res = int(res or cfg.res)
@@ -383,6 +409,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         result["zero_noise"] = list(zero_noise)
     if field_scale != 1.0:
         result["field_scale"] = field_scale
+    if seed:
+        result["seed"] = seed
 
     # held-out reference data
     ref_maps, ref_pats, ref_kinds = heldout_items(cls, res, n_kid, HELD_OUT, fs)
@@ -415,6 +443,10 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         result[f"kid_{fname}_halves_std"] = rob["halves_std"]
     if None not in ref_kinds:
         result["kinds"] = kind_coverage(*(torch.cat(f, 1) for f in zip(*feats)), ref_kinds, floor_kinds)
+    if repetition or (not kid_only and not cfg.conditional):
+        if cfg.conditional:
+            raise SystemExit("--repetition: the model is conditional (its layout follows the pattern)")
+        result["repetition"] = layout_repetition(G, cls, res, fs, seed=seed)
     if cls == "tile" and (real_contrast or not kid_only):
         result["real_contrast"] = real_contrast_coverage(G)
     if kid_only:
@@ -558,6 +590,11 @@ def main(argv=None) -> int:
                     help="the sheet shows each pattern's held-out procedural material before its samples")
     ap.add_argument("--zero-noise", default="", metavar="I,J",
                     help="diagnostic: set the noise strengths of these synthesis convs to 0 before evaluating")
+    ap.add_argument("--repetition", action="store_true",
+                    help="unconditional models, also with --kid-only: how much 4x-size samples repeat their "
+                         "training-size layout, next to the data")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the generated samples' latents and noise (default 0; the held-out data stay the same)")
     ap.add_argument("--field-scale", type=float, default=1.0, metavar="S",
                     help="diagnostic (unconditional models): multiply the spatial latent field by S before "
                          "evaluating")
@@ -580,10 +617,10 @@ def main(argv=None) -> int:
         ap.error("--model needs exactly one --class")
     results = {}
     for c in classes:
-        r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big, res=args.res,
+        r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big, seed=args.seed, res=args.res,
                      capture_scale=args.capture_scale, kid_only=args.kid_only, feature_scale=args.feature_scale,
                      real_contrast=args.real_contrast, zero_noise=args.zero_noise,
-                     field_scale=args.field_scale)
+                     field_scale=args.field_scale, repetition=args.repetition)
         big = r.pop("_big_maps", None)
         if big is not None and args.save_big:
             from tilegen_mi.maps.io import save_material

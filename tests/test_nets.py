@@ -258,6 +258,27 @@ def test_unconditional_spatial_latent_breaks_repetition(G_uncond):
     assert (tl - br).abs().mean() > 1e-3
 
 
+def test_scale_field_is_linear_in_the_field(G_uncond, G_cond):
+    """scale_field(s): the start grid becomes const + bias + s * (projected field); s = 0 makes the output
+    independent of the field; s = 1 changes nothing; a conditional model is refused with a message."""
+    import copy
+
+    from tilegen_mi.errors import InputError
+
+    z = torch.randn(1, 16)
+    noise = G_uncond.make_noise(1, 32, generator=torch.Generator().manual_seed(1))
+    other = [torch.randn_like(noise[0])] + noise[1:]
+    with torch.no_grad():
+        ref = G_uncond(z, noise=noise)
+        assert torch.equal(copy.deepcopy(G_uncond).scale_field(1.0)(z, noise=noise), ref)
+        off = copy.deepcopy(G_uncond).scale_field(0.0)
+        assert torch.equal(off(z, noise=noise), off(z, noise=other))
+        half = copy.deepcopy(G_uncond).scale_field(0.5)
+        assert torch.allclose(half(z, noise=noise), G_uncond(z, noise=[0.5 * noise[0]] + noise[1:]), atol=1e-6)
+    with pytest.raises(InputError, match="no spatial latent field"):
+        copy.deepcopy(G_cond).scale_field(0.5)
+
+
 def test_truncation_and_w_avg(G_cond):
     G = TileGenerator(GeneratorConfig(conditional=True, **SMALL))
     G.train()

@@ -564,3 +564,26 @@ def test_eval_field_scale_diagnostic_changes_only_the_field(tmp_path):
     _, tile = _run(tmp_path, "tile", _opts("tile"), 1)
     with pytest.raises(SystemExit, match="no spatial latent field"):
         ev.evaluate("tile", str(tile / "G_ema.safetensors"), field_scale=0.5, **kw)
+    other = ev.evaluate("stone", str(out / "G_ema.safetensors"), seed=1, **kw)
+    assert other["seed"] == 1 and other["kid_filterbank"] != plain["kid_filterbank"]  # other samples, same data
+    rep = ev.evaluate("stone", str(out / "G_ema.safetensors"), repetition=True, **kw)["repetition"]
+    assert rep["size"] == 4 * rep["period"] and -1 <= rep["samples"] <= 1 and -1 <= rep["data"] <= 1
+    with pytest.raises(SystemExit, match="conditional"):
+        ev.evaluate("tile", str(tile / "G_ema.safetensors"), repetition=True, **kw)
+
+
+def test_period_correlation_tells_repeating_layouts():
+    """period_correlation: 1 for maps that repeat exactly with the period, about 0 for white noise, and
+    lower than 1 once a non-repeating layout is added."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import eval_generator as ev
+
+    g = torch.Generator().manual_seed(0)
+    tile = torch.rand(4, 5, 32, 32, generator=g)
+    periodic = tile.repeat(1, 1, 4, 4)
+    assert ev.period_correlation(periodic, 32) == pytest.approx(1.0, abs=1e-5)
+    noise = torch.rand(4, 5, 128, 128, generator=g)
+    assert abs(ev.period_correlation(noise, 32)) < 0.1
+    assert 0.2 < ev.period_correlation(periodic + torch.rand(4, 5, 128, 128, generator=g), 32, cell=1) < 0.9

@@ -356,6 +356,19 @@ class TileGenerator(nn.Module):
         noise = [n.expand(b, -1, -1, -1) if n.shape[0] == 1 and b > 1 else n for n in noise]
         return ws, pattern, noise, size
 
+    def scale_field(self, s: float) -> "TileGenerator":
+        """Multiply the spatial latent field's effect by ``s`` (its 1x1 projection's weights; the bias is kept):
+        ``s < 1`` makes the large-scale variation the field paints weaker, 0 removes it. In place; returns self.
+
+        Raises:
+            InputError: the model has no spatial latent field (conditional, or ``spatial_latent`` 0)."""
+        if getattr(self, "latent_proj", None) is None:
+            raise InputError(f"field scale {s:g}: the model has no spatial latent field (conditional, or trained "
+                             f"with spatial_latent 0)")
+        with torch.no_grad():
+            self.latent_proj.weight.mul_(float(s))
+        return self
+
     @property
     def noise_offset(self) -> int:
         """Index of the first per-conv noise map in the noise list (1 after an unconditional spatial latent)."""
