@@ -3,9 +3,9 @@
 A uniform average of the EMA generators written over a stretch of training is what a longer ``--ema-kimg`` would
 have produced, give or take the weighting: a cheap way to see, from snapshots already on disk, whether a longer
 half-life helps before a run is switched to it. Floating-point tensors (weights, noise strengths, ``w_avg``)
-are averaged; the output's metadata is the last file's, with the averaged files listed under ``averaged``.
-``--field-scale S`` (unconditional models) then multiplies the spatial latent field's effect by S
-(:meth:`~tilegen_mi.nets.generator.TileGenerator.scale_field`), recorded as ``field_scale``.
+are averaged; the output's metadata is the last file's, with ``post_training`` listing the averaged files
+(``averaged``). ``--field-scale S`` (unconditional models) then multiplies the spatial latent field's effect by S
+(:meth:`~tilegen_mi.nets.generator.TileGenerator.scale_field`), recorded as ``post_training.field_scale``.
 
     python scripts/average_generators.py OUT.safetensors runs/pilot_stone/RUN.snapshots/cpu0*.safetensors
     python scripts/eval_generator.py --class stone --model OUT.safetensors --res 128 --capture-scale --kid-only
@@ -55,11 +55,11 @@ def main(argv=None) -> int:
     except (InputError, OutputError, FileNotFoundError) as e:
         print(f"average_generators: {e}", file=sys.stderr)
         return 2
-    keep = {k: meta[k] for k in ("kimg", "iteration") if k in meta}
-    extra = {**keep, "averaged": [str(p) for p in args.generators]}
+    keep = {k: v for k, v in meta.items() if k not in ("format", "config", "material_class", "num_ws", "path")}
+    post = {"averaged": [str(p) for p in args.generators]}
     if args.field_scale != 1.0:
-        extra["field_scale"] = args.field_scale
-    save_generator(args.out, G, extra)
+        post["field_scale"] = args.field_scale
+    save_generator(args.out, G, {**keep, "post_training": post})
     print(f"{args.out}: average of {len(args.generators)} generators (last at {meta.get('kimg')} kimg)")
     return 0
 

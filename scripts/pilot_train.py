@@ -52,6 +52,10 @@ CONFIGS = {
     # the recipe of the first model through the gate (tile, 68 kimg), started fresh for the next class
     "cb2048_res128_nc_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
                                          "--noise-per-channel"]),
+    # ... with the stone run's later additions from the start: bank refresh 256 per kimg and a 10-kimg G_ema half-life
+    "cb2048_res128_nc_rf256_ema10_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
+                                                     "--noise-per-channel", "--bank-refresh", "256",
+                                                     "--ema-kimg", "10"]),
     # 64² crops of the same feature size in pixels as the 128² capture-scale data (tile: feature scale 3)
     "cb1024_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "1024", "--batch", "16"]),
     "cb2048_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "2048", "--batch", "16"]),

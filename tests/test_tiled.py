@@ -73,7 +73,7 @@ def test_tiled_equals_untiled_shipped_tile():
 def test_tiled_equals_untiled_shipped_stone():
     G = _shipped("stone")
     assert tiled.receptive_radius(G) == 45 and tiled.default_margin(G) == 48
-    d = _max_diff(G, (320, 256), [96, 128], b=1)
+    d = _max_diff(G, (384, 256), [96, 128], b=1)
     assert max(d) <= 1e-5, d
 
 

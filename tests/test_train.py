@@ -512,7 +512,12 @@ def test_average_generators_script_means_every_float_tensor(tmp_path, capsys):
     files = [tmp_path / "early.safetensors", out / "G_ema.safetensors"]
     assert ag.main([str(tmp_path / "avg.safetensors")] + [str(f) for f in files]) == 0
     (a, _), (b, _), (m, meta) = (load_tensors(f) for f in files + [tmp_path / "avg.safetensors"])
-    assert meta["averaged"] == [str(f) for f in files] and meta["kimg"] == load_tensors(files[1])[1]["kimg"]
+    assert meta["post_training"] == {"averaged": [str(f) for f in files]}
+    assert meta["kimg"] == load_tensors(files[1])[1]["kimg"] and meta["training"] == load_tensors(files[1])[1]["training"]
+    assert ag.main([str(tmp_path / "half.safetensors")] + [str(f) for f in files] + ["--field-scale", "0.5"]) == 0
+    from tilegen_mi.nets.checkpoint import export_generator
+    shipped = load_tensors(export_generator(tmp_path / "half.safetensors", tmp_path / "ship.safetensors"))[1]
+    assert shipped["post_training"] == {"averaged": [str(f) for f in files], "field_scale": 0.5}
     assert any(not torch.equal(a[k], b[k]) for k in a)
     assert all(torch.allclose(m[k], (a[k] + b[k]) / 2, atol=1e-7) if a[k].is_floating_point() else torch.equal(m[k], b[k])
                for k in a)

@@ -274,6 +274,8 @@ def export_generator(run_dir: str | os.PathLike, out_path: str | os.PathLike | N
                                                        "cache_size", "seed", "procedural", "data", "r1_every",
                                                        "feature_scale", "feature_scale_jitter", "recipe_changes")
                           if k in training}}
+    if "post_training" in meta:  # e.g. an average of snapshots (scripts/average_generators.py)
+        extra["post_training"] = meta["post_training"]
     save_generator(out_path, G, extra)
     return Path(out_path)
 
