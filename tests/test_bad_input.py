@@ -275,6 +275,7 @@ CASES: list[Case] = [
     C("train-batch-negative", ["train", "stone", "--procedural", "--batch", "-2", "--out", "{T}/run"], ("--batch",)),
     C("train-res-48", ["train", "stone", "--procedural", "--res", "48", "--out", "{T}/run"], ("--res",)),
     C("train-lr-0", ["train", "stone", "--procedural", "--lr", "0", "--out", "{T}/run"], ("--lr",)),
+    C("train-ema-kimg-0", ["train", "stone", "--procedural", "--ema-kimg", "0", "--out", "{T}/run"], ("--ema-kimg",)),
     C("train-threads-0", ["train", "stone", "--procedural", "--threads", "0", "--out", "{T}/run"], ("--threads",)),
     C("train-data-other-class", ["train", "stone", "--data", "{A}/ds_tile", "--res", "16", "--cache-size", "2",
                                  "--out", "{T}/run"], ("ds_tile", "tile")),
@@ -359,7 +360,7 @@ def _latent(t: Path, **meta_changes) -> None:
 
     G, _ = load_generator("stone")
     ws = G.w_avg.detach().view(1, 1, -1).repeat(1, G.num_ws, 1)
-    noise = G.make_noise(1, 64, generator=torch.Generator().manual_seed(0))
+    noise = G.make_noise(1, G.cfg.res, generator=torch.Generator().manual_seed(0))
     lat = {"ws": ws, "noise": noise, "phase": None, "pattern": None}
     nan_ws = meta_changes.pop("nan_ws", False)
     if nan_ws:

@@ -116,7 +116,7 @@ def test_a_folder_named_like_a_class_is_never_the_model(files, tmp_path, monkeyp
         load_generator("./stone")  # asked for as a path: the folder is used (and its file is no model)
     # the multi-photo capture and the demo resolve the same way: run one multi-photo capture in this folder
     out = tmp_path / "m"
-    args = ["capture", str(files / "0.png"), str(files / "1.png"), "--class", "stone", "--size", "64",
+    args = ["capture", str(files / "0.png"), str(files / "1.png"), "--class", "stone", "--size", "128",
             "--steps", "1", "--renderer", "builtin", "--no-tiled", "--embed-steps", "1", "--out", str(out)]
     assert main(args) == 0, capsys.readouterr().err
     rec = json.loads((out / "run.json").read_text())

@@ -13,9 +13,7 @@ Layout (all spatial ops wrap around, see :mod:`tilegen_mi.nets.ops`):
     The result replaces StyleGAN2's constant; z stays random (no KL term).
   - unconditional (stone, metal): a learned constant (C0, S0, S0) tiled k x k for a k-times larger output,
     plus a learned 1x1 projection of a random periodic *spatial latent* field (B, L, S, S) (the first
-    entry of the noise list). The constant alone would repeat the training-size layout k x k when grown;
-    the spatial latent lets large-scale structure vary across the enlarged grid, so big outputs do not
-    repeat with the training period.
+    entry of the noise list), which varies the layout that the tiled constant alone would repeat k x k.
 * **Synthesis**: ``n_up`` blocks of [upsampling modulated 3x3 conv, modulated 3x3 conv, ToMaps 1x1
   (modulated, no demodulation) added to the upsampled skip]. Each conv gets its own noise map scaled by a
   learned scalar (initialised to 0). Block i uses w indices 2i, 2i+1, 2i+2, so ``num_ws = 2 n_up + 1``.
@@ -100,7 +98,6 @@ class GeneratorConfig(ConfigDict):
     def total_stride(self) -> int:
         """Shift equivariance holds exactly for shifts that are multiples of this many output pixels."""
         return self.res // self.enc_bottom if self.conditional else self.res
-
 
     def validate(self) -> "GeneratorConfig":
         for name in ("res", "start_res", "enc_bottom"):
@@ -246,8 +243,7 @@ class TileGenerator(nn.Module):
         """(C, h, w) of each noise entry for an output of ``size``: [spatial latent,] then one per conv.
 
         Phase-aligned models take every conv noise map at the output resolution (a layer of stride f reads
-        the field at every f-th pixel), so that an integer output shift is an exact roll of all noise.
-        """
+        the field at every f-th pixel), so that an integer output shift is an exact roll of all noise."""
         h, w = self.check_size(size)
         s = self._stride()
         shapes = []
@@ -296,8 +292,7 @@ class TileGenerator(nn.Module):
         ``offset`` = (oy, ox) output pixels (multiples of ``2**n_up``) the grid is the periodic crop of the
         tiled constant that starts at that output position, and ``size`` may be any multiple of ``2**n_up``
         (used by tiled synthesis; ``offset=None`` is the whole-image grid and needs a multiple of ``res``).
-        ``noise0`` is the spatial latent (crop) of the same start-grid size.
-        """
+        ``noise0`` is the spatial latent (crop) of the same start-grid size."""
         cfg = self.cfg
         if cfg.conditional:
             if pattern is None:
@@ -323,12 +318,8 @@ class TileGenerator(nn.Module):
     def check_synthesis_inputs(self, ws: torch.Tensor, pattern: torch.Tensor | None = None,
                                noise: list[torch.Tensor] | None = None,
                                size: int | Sequence[int] | None = None, generator: torch.Generator | None = None):
-        """Validate and broadcast the arguments of :meth:`synthesis` (see there).
-
-        Returns:
-            (ws (B, num_ws, w_dim), pattern (B, 1, H, W) or None, noise list with batch B, (H, W)); fresh noise
-            (drawn with ``generator``) when ``noise`` is None.
-        """
+        """Validate and broadcast the arguments of :meth:`synthesis`: returns (ws (B, num_ws, w_dim), pattern
+        (B, 1, H, W) or None, noise list with batch B, (H, W)), fresh noise (drawn with ``generator``) for None."""
         if ws.ndim == 2:
             ws = ws.unsqueeze(1).repeat(1, self.num_ws, 1)
         if ws.ndim != 3 or ws.shape[1] != self.num_ws or ws.shape[2] != self.w_dim:
@@ -357,14 +348,10 @@ class TileGenerator(nn.Module):
         return ws, pattern, noise, size
 
     def scale_field(self, s: float) -> "TileGenerator":
-        """Multiply the spatial latent field's effect by ``s`` (its 1x1 projection's weights; the bias is kept):
-        ``s < 1`` makes the large-scale variation the field paints weaker, 0 removes it. In place; returns self.
-
-        Raises:
-            InputError: the model has no spatial latent field (conditional, or ``spatial_latent`` 0)."""
+        """Scale the spatial latent field's effect by ``s`` in place (its 1x1 projection's weights, the bias kept:
+        ``s < 1`` weakens the large-scale variation it paints, 0 removes it); returns self."""
         if getattr(self, "latent_proj", None) is None:
-            raise InputError(f"field scale {s:g}: the model has no spatial latent field (conditional, or trained "
-                             f"with spatial_latent 0)")
+            raise InputError(f"field scale {s:g}: the model has no spatial latent field (conditional, or spatial_latent 0)")
         with torch.no_grad():
             self.latent_proj.weight.mul_(float(s))
         return self
@@ -391,8 +378,7 @@ class TileGenerator(nn.Module):
         """The network proper on (phase-aligned) inputs: start grid (or the given ``start`` features), synthesis
         blocks, output activation. ``noise`` holds one entry per layer at that layer's resolution (phase-aligned
         fields already subsampled); ``size`` and ``offset`` as in :meth:`start_grid`. No validation, no rolls:
-        :meth:`synthesis` and tiled synthesis (:mod:`tilegen_mi.nets.tiled`) call it.
-        """
+        :meth:`synthesis` and tiled synthesis (:mod:`tilegen_mi.nets.tiled`) call it."""
         k = self.noise_offset
         x = start if start is not None else self.start_grid(pattern, ws.shape[0], size, noise[0] if k else None, offset)
         skip = None
