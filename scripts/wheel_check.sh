@@ -63,19 +63,19 @@ STEP="package location"
 "$VPY" -c "import tilegen_mi, sys; from tilegen_mi.paths import scenes_dir; p = tilegen_mi.__file__; \
 s = str(scenes_dir()); sys.exit(0 if '/site-packages/' in p and '/site-packages/' in s else f'imported {p}, scenes {s}')"
 step "tilegen doctor" "$TILEGEN" doctor
-step "tilegen generate stone" "$TILEGEN" generate stone --seeds 0 --size 64 --no-tiled --out gen
+step "tilegen generate stone" "$TILEGEN" generate stone --seeds 0 --size 128 --no-tiled --out gen
 step "tilegen render" "$TILEGEN" render gen/stone_seed0000 --res 64 --spp 4 --tile 2 --out render.png
 grep -q "tilegen_mi/scenes/preview.xml" "$LOG" || { STEP="render names its scene"; false; }
 STEP="photo for the capture"
 "$VPY" -c "from tilegen_mi.capture.target import photo_like_target; from tilegen_mi.maps.images import save_image; \
-save_image('photo.png', photo_like_target('stone', 1, res=64).photo)"
+save_image('photo.png', photo_like_target('stone', 1, res=128).photo)"
 # --init random: the class default for stone (embed) adds a 300-step fit that this check does not need
-step "tilegen capture (mitsuba, 5 steps)" "$TILEGEN" capture photo.png --class stone --steps 5 --size 64 --spp 1 \
+step "tilegen capture (mitsuba, 5 steps)" "$TILEGEN" capture photo.png --class stone --steps 5 --size 128 --spp 1 \
   --init random --threads 2 --export mitsuba --out cap
 for f in cap/material/material.json cap/latent.safetensors cap/tiled_2x2.png cap/export/material.xml; do
   [ -f "$f" ] || { STEP="capture output $f"; false; }
 done
-step "tilegen edit (2x size)" "$TILEGEN" edit cap --size 128 --no-tiled --out edit2x
+step "tilegen edit (2x size)" "$TILEGEN" edit cap --size 256 --no-tiled --out edit2x
 # the viewer page: written by generate and by `tilegen view`, self-contained (no network at run time)
 [ -s gen/stone_seed0000/viewer.html ] || { STEP="generate writes viewer.html"; false; }
 step "tilegen view" "$TILEGEN" view cap --tile 3 --out view.html
