@@ -392,6 +392,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
             raise SystemExit(f"--zero-noise {i}: the model has convs 0-{len(G.convs) - 1}")
         with torch.no_grad():
             G.convs[i].noise.weight.zero_()
+    if repetition and G.cfg.conditional:  # refused before any work
+        raise SystemExit("--repetition: the model is conditional (its layout follows the pattern)")
     if field_scale != 1.0:
         try:
             G.scale_field(field_scale)
@@ -444,8 +446,6 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
     if None not in ref_kinds:
         result["kinds"] = kind_coverage(*(torch.cat(f, 1) for f in zip(*feats)), ref_kinds, floor_kinds)
     if repetition or (not kid_only and not cfg.conditional):
-        if cfg.conditional:
-            raise SystemExit("--repetition: the model is conditional (its layout follows the pattern)")
         result["repetition"] = layout_repetition(G, cls, res, fs, seed=seed)
     if cls == "tile" and (real_contrast or not kid_only):
         result["real_contrast"] = real_contrast_coverage(G)
