@@ -85,6 +85,24 @@ def test_multi_photo_capture_checks_everything_before_work(files, tmp_path, caps
     assert problem != "out-is-file" or out.read_text() == "keep"
 
 
+def test_a_size_the_model_cannot_draw_is_rounded_alike_by_capture_and_generate(files, tmp_path, capsys):
+    """The tiny stone model draws multiples of 32 px: ``--size 48`` becomes 64 with the same notice in both
+    commands, and the capture really runs at 64 (photo, render and material)."""
+    from tilegen_mi.maps import load_material
+
+    args = _capture_args(files, tmp_path / "cap")
+    args[args.index("--size") + 1] = "48"
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "--size 48 rounded to 64" in err
+    assert load_material(tmp_path / "cap" / "material").size == (64, 64)
+    assert json.loads((tmp_path / "cap" / "run.json").read_text())["capture_size"] == 64
+    assert main(["generate", str(files / "stone_tiny.safetensors"), "--seeds", "0", "--size", "48", "--no-tiled",
+                 "--out", str(tmp_path / "gen")]) == 0
+    assert "--size 48 rounded to 64" in capsys.readouterr().err
+    assert load_material(next(p for p in (tmp_path / "gen").iterdir() if p.is_dir())).size == (64, 64)
+
+
 def test_memory_check_counts_every_photo():
     from tilegen_mi.capture.pipeline import capture_memory_bytes, check_capture_memory
     from tilegen_mi.errors import InputError

@@ -107,11 +107,6 @@ def _write_viewer(folder: Path) -> None:
     write_viewer(folder)
 
 
-def round_size(n: int, multiple: int) -> int:
-    """Nearest positive multiple of ``multiple``."""
-    return max(multiple, int(round(n / multiple)) * multiple)
-
-
 def procedural_pattern(cls: str, seed: int, size: int):
     """A (1, 1, size, size) procedural pattern drawn directly at ``size`` (one layout per material; its
     features are fractions of the tile, so they scale with ``size``)."""
@@ -142,10 +137,10 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
     for seed in seeds:
         pat = pattern
         if cfg.conditional and pat is None:
-            n = round_size(size or cfg.res, cfg.total_stride)
+            n = G.check_size(size or cfg.res, fit=True)[0]
             check_material_memory(n, n, "--size")  # before the pattern is drawn at that size
             pat = procedural_pattern(procedural_class or cfg.material_class, seed, n)
-        out_size = tuple(pat.shape[-2:]) if cfg.conditional else round_size(size or cfg.res, cfg.res)
+        out_size = tuple(pat.shape[-2:]) if cfg.conditional else G.check_size(size or cfg.res, fit=True)[0]
         hw = out_size if isinstance(out_size, tuple) else (out_size, out_size)
         check_material_memory(hw[0], hw[1], "--size")  # the maps must fit even when synthesised in tiles
         g = torch.Generator().manual_seed(int(seed))
@@ -210,16 +205,16 @@ def run(args) -> int:
             raise InputError(f"the {cls} model is unconditional; drop --pattern")
         pattern = load_pattern(args.pattern)
         n = args.size or pattern.shape[-1]
-        n = round_size(n, cfg.total_stride)
+        n = G.check_size(n, fit=True)[0]
         if tuple(pattern.shape[-2:]) != (n, n):
             pattern = load_pattern(args.pattern, size=n)
         pattern_source = str(args.pattern)
     elif cfg.conditional:
-        n = round_size(args.size or cfg.res, cfg.total_stride)
+        n = G.check_size(args.size or cfg.res, fit=True)[0]
         pattern_source = f"procedural ({cls}, drawn per seed at {n} px)"
         print(f"no --pattern given: using a procedural {cls} pattern per seed, drawn at {n} px", file=sys.stderr)
     if args.size and not cfg.conditional and args.size % cfg.res:
-        print(f"--size {args.size} rounded to {round_size(args.size, cfg.res)} (multiple of {cfg.res})",
+        print(f"--size {args.size} rounded to {G.check_size(args.size, fit=True)[0]} (multiple of {cfg.res})",
               file=sys.stderr)
     tiled_note = None
     written, exported = [], {}

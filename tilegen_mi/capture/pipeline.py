@@ -172,14 +172,29 @@ def preflight(job: CaptureJob) -> Prepared:
             raise InputFileNotFound(f"{p}: no such photo; check the path")
     if job.tiled:
         check_scene("preview")
-    check_capture_memory(options.size, options.scale or 1, views=len(photos))
     G = None
     if options.method == "gan":
         from ..nets import load_model
 
         loaded = job.generator is not None and not isinstance(job.generator, (str, os.PathLike))
         G = job.generator if loaded else load_model(job.cls, job.generator)[0]
+        if not G.cfg.conditional:
+            job.options = options = _fit_size(G, options, job.notice)
+    check_capture_memory(options.size, options.scale or 1, views=len(photos))
     return Prepared(out, export, photos, views, held, G)
+
+
+def _fit_size(G, options: CaptureOptions, notice) -> CaptureOptions:
+    """Round ``options.size`` so that an unconditional generator can draw the material (side size x scale),
+    with a notice, as ``tilegen generate`` does; a scale that no nearby size fits is left to the capture's
+    own check, which names the fix."""
+    s = int(options.scale or 1)
+    m = G.check_size(options.size * s, fit=True)[0]
+    if m == options.size * s or m % s:
+        return options
+    notice(f"notice: --size {options.size} rounded to {m // s} (the {G.cfg.material_class or 'given'} model "
+           f"draws materials in multiples of {G.cfg.total_stride} px)")
+    return dataclasses.replace(options, size=m // s).validate()
 
 
 def _load_photo_tensor(p, size: int) -> torch.Tensor:

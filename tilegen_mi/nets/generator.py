@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import torch
@@ -44,7 +43,7 @@ from ..errors import InputError
 from ..periodic import shift_periodic
 
 
-@dataclass
+@dataclasses.dataclass
 class GeneratorConfig(ConfigDict):
     """Architecture hyper-parameters (stored verbatim in checkpoint metadata).
 
@@ -230,10 +229,12 @@ class TileGenerator(nn.Module):
     def _stride(self) -> int:
         return 2 ** self.cfg.n_up
 
-    def check_size(self, size: int | Sequence[int]) -> tuple[int, int]:
-        """Validate an output size (int or (H, W)); it must be a multiple of the total stride."""
+    def check_size(self, size: int | Sequence[int], fit: bool = False) -> tuple[int, int]:
+        """Validate an output size (int or (H, W)): a positive multiple of the total stride (``fit``: nearest)."""
         h, w = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
-        m = self.cfg.total_stride if self.cfg.conditional else self.cfg.res
+        m = self.cfg.total_stride
+        if fit:
+            return max(m, round(h / m) * m), max(m, round(w / m) * m)
         if h % m or w % m or h <= 0 or w <= 0:
             raise InputError(f"size: output size {h}x{w} must be a positive multiple of {m} for this model "
                              f"(trained at {self.cfg.res}); pass e.g. --size {max(m, (h // m) * m)}")
