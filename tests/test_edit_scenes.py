@@ -115,7 +115,7 @@ def test_edit_same_pattern_reproduces_capture_and_2x_is_periodic(tile_capture, f
     assert float((_maps(load_material(tmp_path / "again")) - x2).abs().max()) <= 1e-6
 
 
-def test_edit_unconditional_sizes_and_noise_modes(stone_capture, tmp_path):
+def test_edit_unconditional_sizes_and_noise_modes(stone_capture, tmp_path, capsys):
     ref = _maps(load_material(stone_capture / "material"))
     assert main(["edit", str(stone_capture), "--no-tiled", "--out", str(tmp_path / "same")]) == 0
     assert float((_maps(load_material(tmp_path / "same")) - ref).abs().max()) <= 1e-6
@@ -126,6 +126,10 @@ def test_edit_unconditional_sizes_and_noise_modes(stone_capture, tmp_path):
                  "--out", str(tmp_path / "f")]) == 0
     f = _maps(load_material(tmp_path / "f"))
     assert f.shape[-1] == 64 and float((f - f.roll((SIZE, SIZE), (2, 3))).abs().max()) > 1e-2
+    # a size the model cannot draw is rounded with the notice generate and capture give
+    assert main(["edit", str(stone_capture), "--size", "48", "--no-tiled", "--out", str(tmp_path / "r")]) == 0
+    assert "--size 48 rounded to 64" in capsys.readouterr().err
+    assert _maps(load_material(tmp_path / "r")).shape[-1] == 64
 
 
 def test_edit_refuses_other_generator_and_bad_options(tile_capture, files, tmp_path, capsys):

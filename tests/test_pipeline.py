@@ -87,7 +87,7 @@ def test_multi_photo_capture_checks_everything_before_work(files, tmp_path, caps
 
 def test_a_size_the_model_cannot_draw_is_rounded_alike_by_capture_and_generate(files, tmp_path, capsys):
     """The tiny stone model draws multiples of 32 px: ``--size 48`` becomes 64 with the same notice in both
-    commands, and the capture really runs at 64 (photo, render and material)."""
+    commands (and ``edit``, tested with its captures), and the capture really runs at 64."""
     from tilegen_mi.maps import load_material
 
     args = _capture_args(files, tmp_path / "cap")

@@ -41,7 +41,7 @@ from typing import Optional
 
 import torch
 
-from .errors import InputError, InputFileNotFound
+from .errors import InputError, InputFileNotFound, notice
 
 NOISE_MODES = ("tile", "fresh")
 EDIT_FILE = "edit.json"
@@ -187,11 +187,7 @@ def edit_maps(G, lat: dict, pattern: Optional[torch.Tensor] = None, size: Option
     else:
         if pattern is not None:
             raise InputError(f"the {meta.get('class')} model is unconditional; drop --pattern (use --size)")
-        n = size or m0
-        try:
-            out_size = G.check_size(n)
-        except ValueError as e:
-            raise InputError(f"--size {n}: {e}") from None
+        out_size = G.fit_size(size or m0, notice)
         phase = None
     from .maps.io import check_material_memory
 

@@ -4,11 +4,21 @@ The command line prints such an error as one line (``tilegen CMD: error: MESSAGE
 file or option and the fix) and exits with status 2; anything else is a bug and keeps its traceback.
 Subclasses also derive from the matching built-in exception (``ValueError``, ``FileNotFoundError``, ...),
 so library callers that catch those keep working.
+
+Reasonable input that a command changes (a size rounded to one the model draws, ...) is accepted with a
+one-line :func:`notice` on stderr instead.
 """
 from __future__ import annotations
 
-__all__ = ["TilegenError", "InputError", "InputFileNotFound", "OutputError", "SceneError",
+import sys
+
+__all__ = ["notice", "TilegenError", "InputError", "InputFileNotFound", "OutputError", "SceneError",
            "CaptureDiverged", "TrainingDiverged"]
+
+
+def notice(message: str) -> None:
+    """Print one line on stderr: what a command changed in its input and why."""
+    print(message, file=sys.stderr)
 
 
 class TilegenError(Exception):

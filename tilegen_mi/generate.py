@@ -27,7 +27,7 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, notice
 from .system.llvm import LLVMNotFoundError
 
 
@@ -137,10 +137,10 @@ def generate(G, seeds, pattern=None, size=None, truncation: float = 1.0, procedu
     for seed in seeds:
         pat = pattern
         if cfg.conditional and pat is None:
-            n = G.check_size(size or cfg.res, fit=True)[0]
+            n = G.fit_size(size or cfg.res)
             check_material_memory(n, n, "--size")  # before the pattern is drawn at that size
             pat = procedural_pattern(procedural_class or cfg.material_class, seed, n)
-        out_size = tuple(pat.shape[-2:]) if cfg.conditional else G.check_size(size or cfg.res, fit=True)[0]
+        out_size = tuple(pat.shape[-2:]) if cfg.conditional else G.fit_size(size or cfg.res)
         hw = out_size if isinstance(out_size, tuple) else (out_size, out_size)
         check_material_memory(hw[0], hw[1], "--size")  # the maps must fit even when synthesised in tiles
         g = torch.Generator().manual_seed(int(seed))
@@ -204,18 +204,16 @@ def run(args) -> int:
         if not cfg.conditional:
             raise InputError(f"the {cls} model is unconditional; drop --pattern")
         pattern = load_pattern(args.pattern)
-        n = args.size or pattern.shape[-1]
-        n = G.check_size(n, fit=True)[0]
+        n = G.fit_size(args.size, notice) if args.size else G.fit_size(pattern.shape[-1], notice, "pattern side")
         if tuple(pattern.shape[-2:]) != (n, n):
             pattern = load_pattern(args.pattern, size=n)
         pattern_source = str(args.pattern)
     elif cfg.conditional:
-        n = G.check_size(args.size or cfg.res, fit=True)[0]
+        n = G.fit_size(args.size or cfg.res, notice)
         pattern_source = f"procedural ({cls}, drawn per seed at {n} px)"
         print(f"no --pattern given: using a procedural {cls} pattern per seed, drawn at {n} px", file=sys.stderr)
-    if args.size and not cfg.conditional and args.size % cfg.res:
-        print(f"--size {args.size} rounded to {G.check_size(args.size, fit=True)[0]} (multiple of {cfg.res})",
-              file=sys.stderr)
+    elif args.size:
+        G.fit_size(args.size, notice)
     tiled_note = None
     written, exported = [], {}
     with out_folder.write() as tmp:  # one swap: every material folder, the exports and generate.json

@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
 import torch
 
-from ..errors import InputError, InputFileNotFound, SceneError
+from ..errors import InputError, InputFileNotFound, SceneError, notice
 from ..output import OutputFolder
 from .options import CaptureOptions, CaptureResult
 
@@ -59,10 +58,6 @@ def check_capture_memory(size: int, scale: int = 1, views: int = 1, available: i
                      f"needs about {need / 2 ** 30:.1f} GiB, {avail / 2 ** 30:.1f} GiB are available: use --size "
                      f"{max(fit, 64)} or less (the optimisation runs at the photo's size), then `tilegen edit CAPTURE "
                      f"--size N` or a larger --pattern for a larger material")
-
-
-def _notice(message: str) -> None:
-    print(message, file=sys.stderr)
 
 
 @dataclass
@@ -106,7 +101,7 @@ class CaptureJob:
     inputs: Optional[dict] = None
     report: Optional[Callable[[CaptureResult], dict]] = None
     extra_owned: frozenset = frozenset()
-    notice: Callable[[str], Any] = _notice
+    notice: Callable[[str], Any] = notice
 
     @property
     def multi(self) -> bool:
@@ -185,16 +180,12 @@ def preflight(job: CaptureJob) -> Prepared:
 
 
 def _fit_size(G, options: CaptureOptions, notice) -> CaptureOptions:
-    """Round ``options.size`` so that an unconditional generator can draw the material (side size x scale),
-    with a notice, as ``tilegen generate`` does; a scale that no nearby size fits is left to the capture's
-    own check, which names the fix."""
-    s = int(options.scale or 1)
-    m = G.check_size(options.size * s, fit=True)[0]
-    if m == options.size * s or m % s:
+    """Round ``options.size`` to a side that an unconditional generator draws, with a notice, as ``tilegen
+    generate`` and ``edit`` do. With ``--scale`` (material side size x scale) the capture's own check names
+    the fix instead."""
+    if options.scale not in (None, 1) or (m := G.fit_size(options.size, notice)) == options.size:
         return options
-    notice(f"notice: --size {options.size} rounded to {m // s} (the {G.cfg.material_class or 'given'} model "
-           f"draws materials in multiples of {G.cfg.total_stride} px)")
-    return dataclasses.replace(options, size=m // s).validate()
+    return dataclasses.replace(options, size=m).validate()
 
 
 def _load_photo_tensor(p, size: int) -> torch.Tensor:

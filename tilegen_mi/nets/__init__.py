@@ -6,8 +6,9 @@ Public API:
     load_generator(class_name_or_path) -> (G, meta): shipped weights by class name, no download.
     save_generator(path, G, extra=None): write a generator file (safetensors + JSON).
 
-Modules: :mod:`.ops` (tileable ops), :mod:`.generator`, :mod:`.phase` (phase alignment),
-:mod:`.discriminator`, :mod:`.checkpoint`, :mod:`.tiled` (tiled synthesis), :mod:`.memory` (its memory model).
+Modules: :mod:`.ops` (tileable ops), :mod:`.generator`, :mod:`.encoder` (the pattern encoder), :mod:`.phase`
+(phase alignment), :mod:`.discriminator`, :mod:`.checkpoint`, :mod:`.tiled` (tiled synthesis), :mod:`.memory`
+(its memory model).
 """
 from .checkpoint import file_sha256, load_generator, load_model, model_file, save_generator
 from .discriminator import DiscriminatorConfig, TileDiscriminator

@@ -37,7 +37,8 @@ from typing import Optional, Sequence
 import torch
 import torch.nn as nn
 
-from .ops import CircConv2d, ConfigDict, EqualLinear, PixelNorm, ResDown, StyledConv, ToMaps, upsample2x
+from .encoder import PatternEncoder
+from .ops import CircConv2d, ConfigDict, EqualLinear, PixelNorm, StyledConv, ToMaps
 from .phase import align_inputs, broadcast_phase, canonical_phase, roll_each, unalign
 from ..errors import InputError
 from ..periodic import shift_periodic
@@ -126,43 +127,6 @@ class MappingNetwork(nn.Module):
         return self.net(z)
 
 
-class PatternEncoder(nn.Module):
-    """CollageGAN-like encoder: pattern (B, 1, H, W) in [0, 1] -> start features (B, C0, S, S).
-
-    1x1 conv, ``n_down`` residual stride-2 blocks (periodic), then a small U-Net up path from the bottom
-    back to the start size, concatenating the encoder feature of each size.
-    """
-
-    def __init__(self, cfg: GeneratorConfig, in_ch: int = 1):
-        super().__init__()
-        self.cfg = cfg
-        r = cfg.res
-        self.from_pat = CircConv2d(in_ch, cfg.channels(r), 1)
-        self.down = nn.ModuleList()
-        for _ in range(cfg.n_down):
-            self.down.append(ResDown(cfg.channels(r), cfg.channels(r // 2)))
-            r //= 2
-        self.up = nn.ModuleList()
-        self.fuse = nn.ModuleList()
-        while r < cfg.start_res:
-            self.up.append(CircConv2d(cfg.channels(r), cfg.channels(2 * r), 3))
-            self.fuse.append(CircConv2d(2 * cfg.channels(2 * r), cfg.channels(2 * r), 3))
-            r *= 2
-        self.out = CircConv2d(cfg.channels(cfg.start_res), cfg.channels(cfg.start_res), 3)
-
-    def forward(self, pattern: torch.Tensor) -> torch.Tensor:
-        feats = []
-        x = self.from_pat(pattern * 2.0 - 1.0)
-        for blk in self.down:
-            feats.append(x)
-            x = blk(x)
-        # feats[-k] has size bottom * 2**k
-        for k, (up, fuse) in enumerate(zip(self.up, self.fuse), start=1):
-            x = up(upsample2x(x))
-            x = fuse(torch.cat([x, feats[-k]], dim=1))
-        return self.out(x)
-
-
 class TileGenerator(nn.Module):
     """Tileable StyleGAN2 generator producing SVBRDF maps in [0, 1].
 
@@ -229,16 +193,24 @@ class TileGenerator(nn.Module):
     def _stride(self) -> int:
         return 2 ** self.cfg.n_up
 
-    def check_size(self, size: int | Sequence[int], fit: bool = False) -> tuple[int, int]:
-        """Validate an output size (int or (H, W)): a positive multiple of the total stride (``fit``: nearest)."""
+    def check_size(self, size: int | Sequence[int]) -> tuple[int, int]:
+        """Validate an output size (int or (H, W)); it must be a positive multiple of the total stride."""
         h, w = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
         m = self.cfg.total_stride
-        if fit:
-            return max(m, round(h / m) * m), max(m, round(w / m) * m)
         if h % m or w % m or h <= 0 or w <= 0:
             raise InputError(f"size: output size {h}x{w} must be a positive multiple of {m} for this model "
                              f"(trained at {self.cfg.res}); pass e.g. --size {max(m, (h // m) * m)}")
         return h, w
+
+    def fit_size(self, n: int, notice=None, what: str = "--size") -> int:
+        """The side nearest ``n`` that this model draws (a positive multiple of the total stride). A change is
+        announced through ``notice`` (a callable taking one line; ``what`` names the value), so that every
+        command accepts any size the same way."""
+        m = self.cfg.total_stride
+        if (fit := max(m, round(n / m) * m)) != n and notice is not None:
+            notice(f"notice: {what} {n} rounded to {fit} (the {self.cfg.material_class or 'given'} model draws "
+                   f"multiples of {m} px)")
+        return fit
 
     def noise_shapes(self, size: int | Sequence[int]) -> list[tuple[int, int, int]]:
         """(C, h, w) of each noise entry for an output of ``size``: [spatial latent,] then one per conv.
