@@ -10,7 +10,7 @@ import torch
 from tilegen_mi.capture.target import photo_like_target
 from tilegen_mi.cli import main
 from tilegen_mi.errors import OutputError, SceneError
-from tilegen_mi.maps import load_material
+from tilegen_mi.maps import load_material, load_pattern
 from tilegen_mi.maps.images import save_image
 from tilegen_mi.nets import GeneratorConfig, TileGenerator, save_generator
 
@@ -113,6 +113,15 @@ def test_edit_same_pattern_reproduces_capture_and_2x_is_periodic(tile_capture, f
     # edits can be edited again
     assert main(["edit", str(tmp_path / "x2"), "--no-tiled", "--out", str(tmp_path / "again")]) == 0
     assert float((_maps(load_material(tmp_path / "again")) - x2).abs().max()) <= 1e-6
+
+
+def test_generate_names_a_pattern_side_it_rounds(files, tmp_path, capsys):
+    """A pattern whose side the conditional model cannot draw (total stride 8) is resampled with a notice."""
+    save_image(tmp_path / "p36.png", torch.nn.functional.interpolate(load_pattern(files / "pattern.png"), size=36))
+    assert main(["generate", str(files / "tile.safetensors"), "--pattern", str(tmp_path / "p36.png"), "--seeds", "0",
+                 "--no-tiled", "--out", str(tmp_path / "g")]) == 0
+    assert "pattern side 36 rounded to 32" in capsys.readouterr().err
+    assert load_material(next(p for p in (tmp_path / "g").iterdir() if p.is_dir())).size == (32, 32)
 
 
 def test_edit_unconditional_sizes_and_noise_modes(stone_capture, tmp_path, capsys):

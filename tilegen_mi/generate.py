@@ -199,25 +199,25 @@ def run(args) -> int:
     if len(seeds) > MAX_SEEDS:
         raise InputError(f"--seeds {args.seeds}: {len(seeds)} materials, more than {MAX_SEEDS} in one run; split it "
                          f"into several runs (e.g. --seeds 0-{MAX_SEEDS - 1})")
-    pattern, pattern_source = None, None
+    pattern, pattern_source, size = None, None, args.size  # size: what generate() draws, rounded here once
     if args.pattern:
         if not cfg.conditional:
             raise InputError(f"the {cls} model is unconditional; drop --pattern")
         pattern = load_pattern(args.pattern)
-        n = G.fit_size(args.size, notice) if args.size else G.fit_size(pattern.shape[-1], notice, "pattern side")
+        size = n = G.fit_size(args.size, notice) if args.size else G.fit_size(pattern.shape[-1], notice, "pattern side")
         if tuple(pattern.shape[-2:]) != (n, n):
             pattern = load_pattern(args.pattern, size=n)
         pattern_source = str(args.pattern)
     elif cfg.conditional:
-        n = G.fit_size(args.size or cfg.res, notice)
+        size = n = G.fit_size(args.size or cfg.res, notice)
         pattern_source = f"procedural ({cls}, drawn per seed at {n} px)"
         print(f"no --pattern given: using a procedural {cls} pattern per seed, drawn at {n} px", file=sys.stderr)
     elif args.size:
-        G.fit_size(args.size, notice)
+        size = G.fit_size(args.size, notice)
     tiled_note = None
     written, exported = [], {}
     with out_folder.write() as tmp:  # one swap: every material folder, the exports and generate.json
-        for seed, x, pat in progress(generate(G, seeds, pattern, args.size, args.truncation, cls),
+        for seed, x, pat in progress(generate(G, seeds, pattern, size, args.truncation, cls),
                                      total=len(seeds), desc=f"generate {cls}"):
             mat = G.to_material(x, model=meta.get("path"), seed=int(seed), truncation=args.truncation,
                                 pattern=pattern_source)
