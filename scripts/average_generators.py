@@ -5,7 +5,8 @@ have produced, give or take the weighting: a cheap way to see, from snapshots al
 half-life helps before a run is switched to it. Floating-point tensors (weights, noise strengths, ``w_avg``)
 are averaged; the output's metadata is the last file's, with ``post_training`` listing the averaged files
 (``averaged``). ``--field-scale S`` (unconditional models) then multiplies the spatial latent field's effect by S
-(:meth:`~tilegen_mi.nets.generator.TileGenerator.scale_field`), recorded as ``post_training.field_scale``.
+(:meth:`~tilegen_mi.nets.generator.TileGenerator.scale_field`), recorded as ``post_training.field_scale``; with
+``--field-scale`` a single file is accepted (its field-scaled copy).
 
     python scripts/average_generators.py OUT.safetensors runs/pilot_stone/RUN.snapshots/cpu0*.safetensors
     python scripts/eval_generator.py --class stone --model OUT.safetensors --res 128 --capture-scale --kid-only
@@ -39,15 +40,16 @@ def average(paths: list[Path]):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("out", type=Path, help="the averaged generator file to write (.safetensors)")
-    ap.add_argument("generators", nargs="+", type=Path, help="generator files of one run, oldest first")
+    ap.add_argument("generators", nargs="+", type=Path,
+                    help="generator files of one run, oldest first (one file with --field-scale)")
     ap.add_argument("--field-scale", type=float, default=1.0, metavar="S",
                     help="multiply the result's spatial latent field by S (unconditional models; default 1)")
     args = ap.parse_args(argv)
     try:
         if args.out.suffix != ".safetensors":
             raise InputError(f"{args.out}: the output must be a .safetensors file")
-        if len(args.generators) < 2:
-            raise InputError("give at least two generator files to average")
+        if len(args.generators) < 2 and args.field_scale == 1.0:
+            raise InputError("give at least two generator files to average, or one with --field-scale S")
         check_output_file(args.out, "OUT")
         G, meta = average(args.generators)
         if args.field_scale != 1.0:
@@ -60,7 +62,9 @@ def main(argv=None) -> int:
     if args.field_scale != 1.0:
         post["field_scale"] = args.field_scale
     save_generator(args.out, G, {**keep, "post_training": post})
-    print(f"{args.out}: average of {len(args.generators)} generators (last at {meta.get('kimg')} kimg)")
+    what = f"average of {len(args.generators)} generators" if len(args.generators) > 1 else "one generator"
+    field = f", field x{args.field_scale:g}" if args.field_scale != 1.0 else ""
+    print(f"{args.out}: {what} (last at {meta.get('kimg')} kimg){field}")
     return 0
 
 

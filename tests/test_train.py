@@ -497,7 +497,8 @@ def test_discriminator_tells_script_swaps_parts_of_the_samples(tmp_path, capsys)
 
 def test_average_generators_script_means_every_float_tensor(tmp_path, capsys):
     """scripts/average_generators.py: the mean of every floating-point tensor of one run's generator files;
-    one-line errors for a single file or files of different configurations."""
+    one file with --field-scale is its field-scaled copy; one-line errors for a single file without it or files
+    of different configurations."""
     import shutil
     import sys
 
@@ -522,6 +523,12 @@ def test_average_generators_script_means_every_float_tensor(tmp_path, capsys):
     assert all(torch.allclose(m[k], (a[k] + b[k]) / 2, atol=1e-7) if a[k].is_floating_point() else torch.equal(m[k], b[k])
                for k in a)
     assert ag.main([str(tmp_path / "x.safetensors"), str(files[0])]) == 2
+    assert "--field-scale" in capsys.readouterr().err
+    assert ag.main([str(tmp_path / "one.safetensors"), str(files[1]), "--field-scale", "2"]) == 0
+    one, one_meta = load_tensors(tmp_path / "one.safetensors")
+    assert one_meta["post_training"] == {"averaged": [str(files[1])], "field_scale": 2.0}
+    changed = {k for k in b if not torch.equal(one[k], b[k])}
+    assert changed and all(k.startswith("latent_proj.") for k in changed)
     _, tile = _run(tmp_path, "tile", _opts("tile"), 2)
     assert ag.main([str(tmp_path / "x.safetensors"), str(files[0]), str(tile / "G_ema.safetensors")]) == 2
     assert "average files of one run only" in capsys.readouterr().err
