@@ -318,7 +318,8 @@ def main(argv=None) -> int:
                                            None if pat is None else args.photos / pat, size=args.size,
                                            notice=lambda m: print(m, file=sys.stderr))
         given = {k: v for k, v in (("coarse", args.coarse), ("spp", args.spp), ("region_weight", args.region_weight),
-                                   ("init", args.init), ("init_candidates", args.init_candidates), ("seed", args.seed)) if v is not None}
+                                   ("init", args.init), ("init_candidates", args.init_candidates),
+                                   ("seed", args.seed)) if v is not None}
         opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False,
                               refine=args.refine, **given)
         t0 = time.perf_counter()
