@@ -224,6 +224,8 @@ def main(argv=None) -> int:
     ap.add_argument("--init", default=None, choices=INITS, help="latent initialisation (default: the class's)")
     ap.add_argument("--init-candidates", type=int, default=None,
                     help="random latents --init best scores besides w_avg (default: the capture's)")
+    ap.add_argument("--race-steps", type=int, default=None,
+                    help="steps each start of --init race runs before the choice (default: the capture's)")
     ap.add_argument("--seed", type=int, default=None,
                     help="capture seed (start latent, noise, translations, render noise; default: the capture's)")
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or "
@@ -319,6 +321,7 @@ def main(argv=None) -> int:
                                            notice=lambda m: print(m, file=sys.stderr))
         given = {k: v for k, v in (("coarse", args.coarse), ("spp", args.spp), ("region_weight", args.region_weight),
                                    ("init", args.init), ("init_candidates", args.init_candidates),
+                                   ("race_steps", args.race_steps),
                                    ("seed", args.seed)) if v is not None}
         opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False,
                               refine=args.refine, **given)
@@ -379,6 +382,7 @@ def main(argv=None) -> int:
                                              {c: CLASS_REGION_WEIGHT[c] for c in classes}),
                            "init": args.init or {c: CLASS_INIT[c] for c in classes},
                            "init_candidates": d.init_candidates if args.init_candidates is None else args.init_candidates,
+                           "race_steps": d.race_steps if args.race_steps is None else args.race_steps,
                            "seed": d.seed if args.seed is None else args.seed,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}

@@ -594,6 +594,35 @@ def test_best_init_starts_from_the_lowest_loss_candidate(tile_G, tile_target):
             opt.capture(tile_target.photo, "tile", init="best", init_candidates=bad, steps=0, **kw)
 
 
+@pytest.mark.parametrize("coarse", [0.0, 0.5])
+def test_race_init_continues_the_lower_loss_start_exactly(stone_G, stone_target, coarse):
+    """``init="race"``: embed and best each run ``race_steps`` paired steps; the winner goes on as if it had
+    been the only start (same history, same final maps), and each start's recorded loss is the mean of the
+    last of the first ``race_steps`` steps of that start run alone (the loser's steps change nothing)."""
+    from tilegen_mi.capture.start import RACE_WINDOW
+
+    kw = dict(generator=stone_G, size=SIZE, renderer="builtin", progress=False, seed=3, coarse=coarse,
+              init_candidates=4, embed_steps=20, steps=10)
+    res = opt.capture(stone_target.photo, "stone", init="race", race_steps=4, **kw)
+    race = res.final["init_race"]
+    assert race["starts"] == ["embed", "best"] and race["steps"] == 4
+    assert race["chosen"] == race["starts"][min(range(2), key=race["losses"].__getitem__)]
+    assert len(set(race["losses"])) == 2 and res.final["init_selection"]["candidates"] == 5
+    assert [h["step"] for h in res.history] == list(range(10))
+    assert any(e.startswith(f"init race: {race['chosen']} goes on") for e in res.events)
+    runs = {name: opt.capture(stone_target.photo, "stone", init=name, **kw) for name in race["starts"]}
+    for name, loss in zip(race["starts"], race["losses"]):
+        first = runs[name].history[:4][-RACE_WINDOW:]
+        assert loss == pytest.approx(sum(h["total"] for h in first) / len(first), abs=1e-5)  # 5 decimals
+    alone = runs[race["chosen"]]
+    assert [h["total"] for h in res.history] == pytest.approx([h["total"] for h in alone.history], rel=1e-5)
+    assert res.final["total"] == pytest.approx(alone.final["total"], rel=1e-5)
+    assert torch.allclose(res.latent["ws"], alone.latent["ws"], atol=1e-6)
+    assert res.final["periodicity_error"] < 1e-4
+    with pytest.raises(ValueError, match="race_steps"):
+        opt.capture(stone_target.photo, "stone", init="race", race_steps=0, **kw)
+
+
 def test_capture_real_compares_with_a_baseline(tmp_path, capsys):
     """scripts/capture_real.py --baseline: per-photo ratios, the gate's verdict per class, one-line bad input."""
     import sys

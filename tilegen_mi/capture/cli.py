@@ -23,7 +23,7 @@ from .pipeline import CaptureJob, run_capture
 
 #: The option fields set from same-named arguments (``shift`` and ``optimize_scales`` come from
 #: ``--no-shift`` and ``--fixed-scales``).
-_FROM_ARGS = ("method", "init", "init_candidates", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed",
+_FROM_ARGS = ("method", "init", "init_candidates", "race_steps", "steps", "lr", "size", "scale", "renderer", "scene", "spp", "coarse", "seed",
               "extractor", "vgg_weights", "l1_weight", "embed_steps", "refine", "refine_lr", "refine_weight", "output",
               "precision", "camera_field", "band_weight", "region_weight", "threads")
 
@@ -58,9 +58,13 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init", choices=INITS, default=d.init,
                    help=f"latent initialisation: mean (w_avg), random (one mapped z), embed (fitted to a flat "
                         f"neutral material), best (the lowest capture loss of w_avg and --init-candidates random "
-                        f"latents) (default per class: {init_help})")
+                        f"latents), race (embed and best each run --race-steps steps, the lower loss goes on) "
+                        f"(default per class: {init_help})")
     p.add_argument("--init-candidates", type=int, default=d.init_candidates,
                    help=f"random latents that --init best scores besides w_avg (default {d.init_candidates})")
+    p.add_argument("--race-steps", type=int, default=d.race_steps,
+                   help=f"steps each start of --init race runs before the lower loss goes on (default "
+                        f"{d.race_steps}; the loser's steps come on top of --steps)")
     p.add_argument("--steps", type=int, default=d.steps, help=f"optimisation steps (default {d.steps})")
     p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate (default {d.lr})")
     p.add_argument("--size", type=int, default=d.size,

@@ -6,7 +6,8 @@ Variables (GAN method, ``method="gan"``):
 * ``ws`` (1, num_ws, w_dim): the W+ style vectors, initialised by ``init``:
   ``mean`` (the generator's ``w_avg``), ``random`` (one mapped random z), ``embed`` (W fitted to a flat
   neutral material: albedo 0.5, roughness 0.5 — metal: roughness 0.3, metallic 0.9 — and a flat normal) or
-  ``best`` (the lowest loss of ``w_avg`` and several random latents), see :mod:`.start`;
+  ``best`` (the lowest loss of ``w_avg`` and several random latents) or ``race`` (``embed`` and ``best`` each
+  run the first ``race_steps`` steps, the lower loss goes on), see :mod:`.start`;
 * every noise map of the generator (N(0, 1) initialisation);
 * ``log(height_scale)``: the height-to-normal intensity, initialised at the class value;
 * ``log(light_scale)``: the flash intensity multiplier, initialised at 1;
@@ -81,7 +82,7 @@ from .losses import CaptureLoss, RegionLoss, pixel_loss
 from .options import FINAL_SPP, CLASS_INIT, CLASS_REGION_WEIGHT, REFINE_LR, REFINE_MULTI, CaptureOptions, CaptureResult
 from .params import CameraField, CoarseToFine, GanParams, PixelParams, prepare_generator
 from .stage import Objective, Stage
-from .start import initial_ws, select_start
+from .start import initial_ws, race_starts, select_start
 
 __all__ = ["capture", "initial_height_scale", "make_renderer",
            "periodicity_error"]
@@ -229,9 +230,10 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
 
     if G is not None:
         prepare_generator(G, cls, m)
-        gen = torch.Generator().manual_seed(int(options.seed))
-        params = GanParams(G, pattern, m, initial_ws(G, cls, pattern, init, gen, options, events), gen,
-                           precision=options.precision)
+        if init != "race":  # the race builds one parametrisation per start (race_starts)
+            gen = torch.Generator().manual_seed(int(options.seed))
+            params = GanParams(G, pattern, m, initial_ws(G, cls, pattern, init, gen, options, events), gen,
+                               precision=options.precision)
     else:
         params = PixelParams(cls, m)
     t_init = time.perf_counter()
@@ -248,10 +250,22 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         events.append("region_weight ignored: the region term needs one photo and a pattern, and a style-loss "
                       "method")
     objective = Objective(cls, n, renderer, loss_fn, field, log_h, log_l, band_weight, region=region)
-    stage = Stage(objective, options, m, aligned=aligned, events=events, callback=callback)
+    def make_stage():
+        return Stage(objective, options, m, aligned=aligned, events=events, callback=callback)
+
+    stage = make_stage()
     coarse = _coarse_schedule(options, objective, target, extractor, own_renderer)
-    selection = None
-    if G is not None and init == "best":
+    selection = race = adam = None
+    done = 0  # steps already run (by the race's winner)
+    if G is not None and init == "race":
+        params, stage, adam, race = race_starts(G, cls, pattern, m, options, events, make_stage, objective, coarse,
+                                                views.targets if views is not None else target,
+                                                scales + field.tensors())
+        selection, done = race["init_selection"], race["steps"]
+        events.append(f"init race: {race['chosen']} goes on (mean loss of the last steps of {race['steps']}: "
+                      + ", ".join(f"{s} {v:.4f}" for s, v in zip(race["starts"], race["losses"])) + ")")
+        t_init = time.perf_counter()
+    elif G is not None and init == "best":
         selection = select_start(params, coarse[1] if coarse else objective,
                                  views.targets if views is not None else target, options.init_candidates,
                                  options.seed)
@@ -261,8 +275,10 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         t_init = time.perf_counter()
 
     # ---- optimisation ------------------------------------------------------------------------------
-    stage.run(options.method, options.steps, params.maps, params.tensors() + scales + field.tensors(), options.lr,
-              coarse=coarse)
+    if coarse and done:
+        coarse = (coarse[0] - done, coarse[1]) if coarse[0] > done else None
+    stage.run(options.method, options.steps - done, params.maps, params.tensors() + scales + field.tensors(),
+              options.lr, offset=done, coarse=coarse, opt=adam)
     latent = params.latent()
     refinement = None
     if options.refine:
@@ -288,6 +304,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     final["coarse"] = {"steps": coarse[0] if coarse else 0, "render_size": coarse[1].n if coarse else n}
     if selection is not None:
         final["init_selection"] = selection
+    if race is not None:
+        final["init_race"] = {k: v for k, v in race.items() if k != "init_selection"}
     if region is not None:
         final["region_term"] = {"weight": region.weight, "photo_shift": region.shift,
                                 "correlation": round(region.correlation, 4),

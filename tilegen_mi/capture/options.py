@@ -16,12 +16,14 @@ from .losses import L1_WEIGHT
 from ..system.cpu import check_precision
 
 __all__ = ["CaptureOptions", "CaptureResult", "METHODS", "INITS", "RENDERERS", "CLASS_INIT", "CLASS_REGION_WEIGHT", "OUTPUTS",
-           "REFINE_MULTI", "REFINE_LR", "COARSE", "FINAL_SPP", "INIT_CANDIDATES"]
+           "REFINE_MULTI", "REFINE_LR", "COARSE", "FINAL_SPP", "INIT_CANDIDATES", "RACE_STEPS"]
 
 METHODS = ("gan", "pixel", "pixel-style")
-INITS = ("mean", "random", "embed", "best")
+INITS = ("mean", "random", "embed", "best", "race")
 #: latent candidates scored by ``init="best"`` besides ``w_avg`` (see ``CaptureOptions.init_candidates``)
 INIT_CANDIDATES = 16
+#: steps each start of ``init="race"`` runs before the lower loss goes on (``CaptureOptions.race_steps``)
+RACE_STEPS = 100
 RENDERERS = ("mitsuba", "builtin")
 #: what the refinement registers the maps to: ``tileable`` (the torus, exact periodicity) or ``aligned`` (the
 #: sample in the photos, pixel for pixel; need not tile)
@@ -53,10 +55,13 @@ class CaptureOptions:
         method: ``"gan"`` (W+N latent of the class generator), ``"pixel"`` (the fair per-pixel baseline:
             maps fitted with a pixel-aligned L1 loss, no translations) or ``"pixel-style"`` (per-pixel maps
             with the GAN method's style loss and translations).
-        init: ``"mean"``, ``"random"``, ``"embed"`` or ``"best"`` (the best-scoring of ``w_avg`` and
-            ``init_candidates`` mapped random z, see :func:`~tilegen_mi.capture.start.select_start`); ``None`` =
-            the class default (:data:`CLASS_INIT`).
+        init: ``"mean"``, ``"random"``, ``"embed"``, ``"best"`` (the best-scoring of ``w_avg`` and
+            ``init_candidates`` mapped random z, see :func:`~tilegen_mi.capture.start.select_start`) or
+            ``"race"`` (``embed`` and ``best`` each run the first ``race_steps`` steps; the lower loss goes
+            on, see :func:`~tilegen_mi.capture.start.race_starts`); ``None`` = the class default
+            (:data:`CLASS_INIT`).
         init_candidates: random latents ``init="best"`` scores besides ``w_avg`` (16).
+        race_steps: steps each start of ``init="race"`` runs before the choice (100; at most ``steps``).
         steps: Adam steps (500).
         lr: Adam learning rate (0.02).
         size: capture resolution N: the photo is resized to N x N and rendered at N x N.
@@ -122,6 +127,7 @@ class CaptureOptions:
     method: str = "gan"
     init: Optional[str] = None
     init_candidates: int = INIT_CANDIDATES
+    race_steps: int = RACE_STEPS
     steps: int = 500
     lr: float = 0.02
     size: int = 256
@@ -168,6 +174,9 @@ class CaptureOptions:
         if not (isinstance(self.init_candidates, int) and 1 <= self.init_candidates <= 256):
             raise InputError(f"init_candidates (--init-candidates) must be a whole number from 1 to 256, got "
                              f"{self.init_candidates!r}")
+        if not (isinstance(self.race_steps, int) and 1 <= self.race_steps <= 100000):
+            raise InputError(f"race_steps (--race-steps) must be a whole number of steps from 1 to 100000, got "
+                             f"{self.race_steps!r}")
         if self.steps < 0:
             raise InputError(f"steps must be >= 0, got {self.steps}")
         if not (isinstance(self.spp, int) and 1 <= self.spp <= 65536):

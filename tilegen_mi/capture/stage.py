@@ -118,11 +118,15 @@ class Stage:
 
     def run(self, name: str, steps: int, maps_fn: Callable[[], torch.Tensor], variables: list, lr: float,
             extra: Callable[[torch.Tensor], dict] | None = None, offset: int = 0,
-            coarse: tuple[int, Objective] | None = None) -> None:
+            coarse: tuple[int, Objective] | None = None, opt: torch.optim.Adam | None = None) -> torch.optim.Adam:
         """``steps`` Adam steps of ``variables`` (maps from ``maps_fn()``); ``extra(x)`` adds loss terms;
-        ``coarse = (k, objective)``: the first ``k`` steps score with that objective (one Adam throughout)."""
+        ``coarse = (k, objective)``: the first ``k`` steps score with that objective (one Adam throughout).
+        ``opt``: an Adam over ``variables`` to continue (its state and learning rate kept; ``lr`` is then
+        ignored). Returns the Adam, for a later continuation."""
         options = self.options
-        opt = torch.optim.Adam(variables, lr=lr, betas=(0.9, 0.999))
+        if opt is None:
+            opt = torch.optim.Adam(variables, lr=lr, betas=(0.9, 0.999))
+        lr = float(opt.param_groups[0]["lr"])
         rollbacks = 0
         ticker = Progress(f"capture {self.objective.cls} ({name})", steps, options)
         for i in range(steps):
@@ -175,6 +179,7 @@ class Stage:
             if self.callback is not None:
                 self.callback(step, rec)
         ticker.close()
+        return opt
 
     def timings(self) -> dict:
         t = self.step_times

@@ -4,15 +4,18 @@
 * ``random``: one mapped random z;
 * ``embed``: W fitted so that the generator draws a flat neutral material (:func:`embed_neutral`);
 * ``best``: the lowest capture loss of ``w_avg`` and ``init_candidates`` mapped random z (:func:`select_start`),
-  each scored by the capture's first-stage objective at the exposure that matches the photo.
+  each scored by the capture's first-stage objective at the exposure that matches the photo;
+* ``race``: ``embed`` and ``best`` each run the capture's first ``race_steps`` steps, and the one with the lower
+  loss goes on (:func:`race_starts`). A start's loss before any step does not rank how far a start gets: on
+  metal photos the embedding's start scores about twice the best random latent's and can still end lower.
 
-:func:`initial_ws` gives the first three (and ``w_avg`` for ``best``); :func:`select_start` runs once the
-capture's objective exists.
+:func:`initial_ws` gives the first three (and ``w_avg`` for ``best``); :func:`select_start` and
+:func:`race_starts` run once the capture's objective exists.
 """
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 import torch.nn.functional as F
@@ -23,9 +26,14 @@ from ..maps.color import luminance
 from ..maps.resample import resize
 from .options import CaptureOptions
 from .params import GanParams
-from .stage import Objective
+from .stage import Objective, Stage
 
-__all__ = ["embed_neutral", "initial_ws", "select_start"]
+__all__ = ["embed_neutral", "initial_ws", "select_start", "race_starts", "RACE_STARTS"]
+
+#: the starts ``init="race"`` runs side by side
+RACE_STARTS = ("embed", "best")
+#: the last steps of each start whose mean loss decides the race
+RACE_WINDOW = 20
 
 
 def embed_neutral(G, cls: str, pattern: Optional[torch.Tensor], steps: int = 300, lr: float = 0.02,
@@ -73,7 +81,9 @@ def initial_ws(G, cls: str, pattern: Optional[torch.Tensor], init: str, gen: tor
                options: CaptureOptions, events: list) -> torch.Tensor:
     """The starting W+ (1, num_ws, w_dim) for ``init``: ``mean`` (``w_avg``), ``random`` (one mapped z drawn
     from ``gen``) or ``embed`` (:func:`embed_neutral`); ``best`` starts from ``w_avg`` here and
-    :func:`select_start` then picks among it and random latents."""
+    :func:`select_start` then picks among it and random latents (``race`` is :func:`race_starts`)."""
+    if init == "race":
+        raise ValueError("init='race' starts through race_starts, not initial_ws")
     if init in ("mean", "best"):
         w = G.w_avg.detach().clone()
         if float(w.abs().sum()) == 0.0:  # an untrained / freshly built model has no running mean
@@ -126,3 +136,54 @@ def select_start(params: GanParams, objective: Objective, target: torch.Tensor, 
     objective.log_l.data.fill_(math.log(gains[k]))
     return {"candidates": len(starts), "chosen": k, "losses": [round(v, 5) for v in losses],
             "light_scales": [round(v, 4) for v in gains]}
+
+
+def race_starts(G, cls: str, pattern: Optional[torch.Tensor], m: int, options: CaptureOptions, events: list,
+                make_stage: Callable[[], Stage], objective: Objective, coarse: Optional[tuple[int, Objective]],
+                target: torch.Tensor, shared: list) -> tuple[GanParams, Stage, torch.optim.Adam, dict]:
+    """``init="race"``: each of :data:`RACE_STARTS` runs the capture's first ``k = min(race_steps, steps)``
+    steps; the one whose mean total loss over its last :data:`RACE_WINDOW` steps is lower goes on.
+
+    Both starts draw the same noise (``options.seed``), and each runs in its own :class:`~.stage.Stage` from
+    ``make_stage()``, so both see the same translations and render seeds: the comparison is paired. ``shared``
+    are the variables besides the latent that every start optimises in place (the height and light scales,
+    the camera field, the per-photo exposures): each start begins from their values on entry, and the
+    winner's values are restored at the end. ``objective`` / ``coarse``: the capture's objective and its
+    coarse-to-fine schedule (``best`` scores its candidates with the first stage's objective, as in
+    :func:`select_start`). With ``steps = 0`` each start is scored by one unshifted evaluation.
+
+    Returns:
+        ``(params, stage, adam, record)``: the winner's parametrisation, its stage (history of its first
+        ``k`` steps), its Adam (to continue from step ``k``) and ``{"starts", "steps", "losses", "chosen",
+        "init_selection"}`` (``init_selection``: the ``best`` start's :func:`select_start` record).
+    """
+    k = min(int(options.race_steps), int(options.steps))
+    first = coarse[1] if coarse else objective
+    entry = [t.detach().clone() for t in shared]
+    legs = []
+    for name in RACE_STARTS:
+        with torch.no_grad():
+            for t, v in zip(shared, entry):
+                t.copy_(v)
+        gen = torch.Generator().manual_seed(int(options.seed))
+        params = GanParams(G, pattern, m, initial_ws(G, cls, pattern, name, gen, options, events), gen,
+                           precision=options.precision)
+        selection = select_start(params, first, target, options.init_candidates, options.seed) if name == "best" \
+            else None
+        stage = make_stage()
+        adam = stage.run(f"{options.method}, start {name}", k, params.maps, params.tensors() + shared, options.lr,
+                         coarse=coarse)
+        if k:
+            loss = sum(r["total"] for r in stage.history[-RACE_WINDOW:]) / len(stage.history[-RACE_WINDOW:])
+        else:
+            with torch.no_grad():
+                loss = float(first(params.maps(full=True), stage.step_seed(0))[0]["total"].sum())
+        legs.append({"name": name, "params": params, "stage": stage, "adam": adam, "loss": loss,
+                     "selection": selection, "values": [t.detach().clone() for t in shared]})
+    win = min(legs, key=lambda leg: leg["loss"])
+    with torch.no_grad():
+        for t, v in zip(shared, win["values"]):
+            t.copy_(v)
+    record = {"starts": list(RACE_STARTS), "steps": k, "losses": [round(leg["loss"], 5) for leg in legs],
+              "chosen": win["name"], "init_selection": legs[RACE_STARTS.index("best")]["selection"]}
+    return win["params"], win["stage"], win["adam"], record
