@@ -16,7 +16,9 @@ repository) and is checked for:
 * the style distance of the final render to the photo;
 * light baked into the albedo: :func:`~tilegen_mi.tiling.boundary_band` of the captured albedo (the
   amplitude of its lowest spatial frequency, one period per tile, relative to its mean; a band at the tile
-  boundaries when large) and the highlight leakage (:func:`~tilegen_mi.capture.target.highlight_leakage`);
+  boundaries when large), the highlight leakage (:func:`~tilegen_mi.capture.target.highlight_leakage`) and,
+  beside it, the same leakage averaged over the material's placements under the flash
+  (:func:`~tilegen_mi.capture.target.placement_leakage`, ``leakage_placement``; reported, not in the verdict);
 * conditional classes (the prior's gate): the pattern contrast of photo and re-render
   (:func:`~tilegen_mi.capture.validate.pattern_contrast`: mean luminance inside / outside the pattern, aligned
   by the circular shift of strongest correlation) and whether the re-render keeps it (same side of 1, within
@@ -26,7 +28,8 @@ repository) and is checked for:
 gate records once) compares every capture with the baseline's capture of the same photo: the ratio of the style
 distances, the change of |highlight leakage| and whether the baseline kept the contrast; per class, the ratios of
 the means and the gate's verdict for classes without a pattern (``within_10pct``: style distance and |leakage|
-means at most 1.1x the baseline's) or with one (``contrast_kept`` on every photo).
+means at most 1.1x the baseline's) or with one (``contrast_kept`` on every photo); the ratio of the
+placement-averaged leakage means is reported beside the verdict.
 
 ``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
 render, maps; no photo pixels) for the first ``--sheet-count`` captures of each class.
@@ -143,6 +146,9 @@ def summarise(rows: list[dict], classes: list[str]) -> dict:
                         "contrast_kept": sum(1 for r in done if r.get("contrast_kept")),
                         "contrast_measured": sum(1 for r in done if "contrast_kept" in r),
                         "leakage_mean": (sum(abs(r["leakage"]) for r in done) / len(done)) if done else None}
+        placed = [r["leakage_placement"] for r in done if r.get("leakage_placement") is not None]
+        if placed:
+            summary[cls]["leakage_placement_mean"] = sum(placed) / len(placed)
     return summary
 
 
@@ -199,6 +205,11 @@ def compare_to_baseline(result: dict, baseline: dict) -> dict:
         lk = mean([abs(r["leakage"]) for r, _ in pairs]) / max(mean([abs(b["leakage"]) for _, b in pairs]), 1e-12)
         out = {"matched": len(pairs), "style_distance_mean_ratio": round(sd, 4), "leakage_abs_mean_ratio": round(lk, 4),
                "within_10pct": bool(sd <= 1.1 and lk <= 1.1)}
+        placed = [(r, b) for r, b in pairs if "leakage_placement" in r and "leakage_placement" in b]
+        if placed:  # reported beside the verdict
+            out["leakage_placement_mean_ratio"] = round(
+                mean([r["leakage_placement"] for r, _ in placed]) / max(mean([b["leakage_placement"] for _, b in placed]),
+                                                                      1e-12), 4)
         if any("contrast_kept" in r for r, _ in pairs):
             out["contrast_kept_all"] = all(r.get("contrast_kept") for r, _ in pairs)
             out["baseline_contrast_kept"] = sum(1 for _, b in pairs if b.get("contrast_kept"))
@@ -287,7 +298,7 @@ def main(argv=None) -> int:
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
-    from tilegen_mi.capture.target import highlight_leakage
+    from tilegen_mi.capture.target import highlight_leakage, placement_leakage
     from tilegen_mi.capture.validate import contrast_kept, pattern_contrast
     from tilegen_mi.tiling import boundary_band, seam_ratio
 
@@ -354,6 +365,8 @@ def main(argv=None) -> int:
             row.update(contrast_photo=round(cp["contrast"], 4), contrast_render=round(cr["contrast"], 4),
                        contrast_kept=contrast_kept(cp["contrast"], cr["contrast"]))
         row["leakage"] = round(float(highlight_leakage(m.albedo[..., :args.size, :args.size])), 4)
+        if m.size == (args.size, args.size):  # a material of the photo's extent: its placements are its shifts
+            row["leakage_placement"] = round(placement_leakage(m.albedo), 4)
         rows.append(row)
         if args.sheets and sheets.get(cls, 0) < args.sheet_count:
             sheets[cls] = sheets.get(cls, 0) + 1

@@ -38,6 +38,11 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   repeat their training-size layout (:func:`period_correlation` of 8x8-block means at a shift of one training
   size: 0 none, 1 exact), next to held-out procedural items of that size; the learned constant is tiled, so
   only the spatial latent field varies the layout.
+* ``leakage`` (unconditional; only under ``--leakage``): the placement-averaged highlight leakage
+  (:func:`tilegen_mi.capture.target.placement_leakage`) of samples at the capture size (256²), next to held-out
+  procedural items of that size at the same feature scale (:func:`leakage_levels`): how much a material with
+  nothing of the flash in it correlates with the flash falloff through its own large-scale variation, the
+  level that the capture gate's leakage item compares.
 * ``real_contrast`` (tile; with ``--kid-only`` only under ``--real-contrast``): for each real tile photo with
   a pattern, the fraction of 16 random draws with that pattern at 256² whose flash render keeps the photo's
   brick/grout contrast as gate item (2) counts it (:func:`real_contrast_coverage`); a capture starts from
@@ -272,6 +277,25 @@ def layout_repetition(G, cls: str, res: int, fs: float, n: int = 16, seed: int =
             "data": round(period_correlation(data, period), 4)}
 
 
+def leakage_levels(G, cls: str, fs: float, n: int = 48, seed: int = 0) -> dict:
+    """Unconditional models: mean and median placement-averaged leakage of ``n`` albedos of the capture size
+    (samples, then held-out procedural items of that size at feature scale ``fs``); see ``leakage`` above."""
+    from tilegen_mi.capture import CaptureOptions
+    from tilegen_mi.capture.target import flash_falloff, placement_leakage
+    from tilegen_mi.maps.material import Material
+
+    size = CaptureOptions().size
+    f = flash_falloff(size)
+
+    def levels(maps):
+        v = torch.tensor([placement_leakage(Material.from_channels(x[None], material_class=cls).albedo, f, step=64)
+                          for x in maps])
+        return {"mean": round(float(v.mean()), 4), "median": round(float(v.median()), 4)}
+
+    gen = torch.cat([gen_maps(G, seed * 100000 + 70000 + i, size=size)[0] for i in range(n)])
+    return {"size": size, "n": n, "samples": levels(gen), "data": levels(heldout_items(cls, size, n, HELD_OUT, fs)[0])}
+
+
 def kid_robust(fx: torch.Tensor, fy: torch.Tensor, trim: float = 0.1, halves: int = 8, seed: int = 0) -> dict:
     """How much a KID owes to a few samples, and how noisy it is at this n.
 
@@ -372,7 +396,7 @@ def _feature_scale(cls: str, res: int, capture_scale: bool, feature_scale: float
 def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big: bool, seed: int = 0,
              res: int | None = None, capture_scale: bool = False, kid_only: bool = False,
              feature_scale: float | None = None, real_contrast: bool = False, zero_noise: tuple = (),
-             field_scale: float = 1.0, repetition: bool = False) -> dict:
+             field_scale: float = 1.0, repetition: bool = False, leakage: bool = False) -> dict:
     """Metrics of one model. ``res``: evaluation resolution (default the model's training resolution; the
     generators are fully convolutional). ``capture_scale``: held-out data drawn at the class's capture-scale
     feature size for ``res`` (:meth:`tilegen_mi.classes.MaterialClass.feature_scale_at`), the scale that
@@ -394,6 +418,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
             G.convs[i].noise.weight.zero_()
     if repetition and G.cfg.conditional:  # refused before any work
         raise SystemExit("--repetition: the model is conditional (its layout follows the pattern)")
+    if leakage and G.cfg.conditional:
+        raise SystemExit("--leakage: the model is conditional (measured on captures with their pattern instead)")
     if field_scale != 1.0:
         try:
             G.scale_field(field_scale)
@@ -447,6 +473,8 @@ def evaluate(name: str, model: str | None, n_kid: int, n_pat: int, n_z: int, big
         result["kinds"] = kind_coverage(*(torch.cat(f, 1) for f in zip(*feats)), ref_kinds, floor_kinds)
     if repetition or (not kid_only and not cfg.conditional):
         result["repetition"] = layout_repetition(G, cls, res, fs, seed=seed)
+    if leakage:
+        result["leakage"] = leakage_levels(G, cls, fs, seed=seed)
     if cls == "tile" and (real_contrast or not kid_only):
         result["real_contrast"] = real_contrast_coverage(G)
     if kid_only:
@@ -593,6 +621,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repetition", action="store_true",
                     help="unconditional models, also with --kid-only: how much 4x-size samples repeat their "
                          "training-size layout, next to the data")
+    ap.add_argument("--leakage", action="store_true",
+                    help="unconditional models: placement-averaged highlight leakage of capture-size samples, next "
+                         "to the data")
     ap.add_argument("--seed", type=int, default=0,
                     help="seed of the generated samples' latents and noise (default 0; the held-out data stay the same)")
     ap.add_argument("--field-scale", type=float, default=1.0, metavar="S",
@@ -620,7 +651,7 @@ def main(argv=None) -> int:
         r = evaluate(c, args.model, args.n_kid, args.n_pat, args.n_z, not args.no_big, seed=args.seed, res=args.res,
                      capture_scale=args.capture_scale, kid_only=args.kid_only, feature_scale=args.feature_scale,
                      real_contrast=args.real_contrast, zero_noise=args.zero_noise,
-                     field_scale=args.field_scale, repetition=args.repetition)
+                     field_scale=args.field_scale, repetition=args.repetition, leakage=args.leakage)
         big = r.pop("_big_maps", None)
         if big is not None and args.save_big:
             from tilegen_mi.maps.io import save_material

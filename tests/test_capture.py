@@ -71,6 +71,25 @@ def test_highlight_leakage_detects_baked_flash():
     assert highlight_leakage(clean * (0.5 + f), f) > 0.8
 
 
+def test_placement_leakage_ignores_where_a_periodic_albedo_sits():
+    """The placement-averaged leakage is the same for every shift of the albedo on its grid, never below
+    the smallest and never above the largest leakage of the shifts, and small for fine-grained albedo."""
+    from tilegen_mi.capture.target import placement_leakage
+
+    f = flash_falloff(64)
+    g = torch.Generator().manual_seed(1)
+    blobs = torch.nn.functional.interpolate(torch.rand(1, 3, 4, 4, generator=g), size=64, mode="bicubic",
+                                            align_corners=False).clamp(0, 1)
+    vals = [placement_leakage(torch.roll(blobs, (dy, dx), (2, 3)), f, step=16) for dy, dx in ((0, 0), (16, 48), (32, 16))]
+    assert max(vals) - min(vals) < 1e-6
+    each = [abs(highlight_leakage(torch.roll(blobs, (dy, dx), (2, 3)), f)) for dy in range(0, 64, 16) for dx in range(0, 64, 16)]
+    assert min(each) - 1e-9 <= vals[0] <= max(each) + 1e-9 and max(each) > min(each)
+    fine = 0.4 + 0.05 * torch.rand(1, 3, 64, 64, generator=g)
+    assert placement_leakage(fine, f, step=16) < 0.5 * vals[0]
+    with pytest.raises(ValueError, match="step"):
+        placement_leakage(fine, f, step=0)
+
+
 def test_short_gan_capture_lowers_loss_mitsuba(mi, tile_G, tile_target):
     res = opt.capture(tile_target.photo, "tile", pattern=tile_target.pattern, generator=tile_G, steps=14, size=SIZE,
                       renderer="mitsuba", spp=4, progress=False, seed=1)
@@ -650,8 +669,16 @@ def test_capture_real_compares_with_a_baseline(tmp_path, capsys):
     t = res["summary"]["tile"]["vs_baseline"]
     assert t["contrast_kept_all"] is False and t["baseline_contrast_kept"] == 1
     assert res["summary"]["metal"]["vs_baseline"] == {"matched": 0}
+    assert "leakage_placement_mean_ratio" not in s  # older records have no placement-averaged leakage
     res["rows"][1]["style_distance"] = 0.004  # worse by more than 10 %: the verdict flips
     assert not cr.compare_to_baseline(res, base)["summary"]["stone"]["vs_baseline"]["within_10pct"]
+    # the placement-averaged leakage is reported beside the verdict and does not change it
+    for r, v in zip(base["rows"][:2] + res["rows"][:2], (0.01, 0.03, 0.02, 0.06)):
+        r["leakage_placement"] = v
+    s = cr.compare_to_baseline(res, base)["summary"]["stone"]["vs_baseline"]
+    assert s["leakage_placement_mean_ratio"] == pytest.approx(2.0) and not s["within_10pct"]
+    full = [{**r, "seam_ratio": {"x": 1.0}, "boundary_band": 0.0} for r in res["rows"]]
+    assert cr.summarise(full, ["stone"])["stone"]["leakage_placement_mean"] == pytest.approx(0.04)
 
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")

@@ -582,6 +582,12 @@ def test_eval_field_scale_diagnostic_changes_only_the_field(tmp_path):
     assert rep["size"] == 4 * rep["period"] and -1 <= rep["samples"] <= 1 and -1 <= rep["data"] <= 1
     with pytest.raises(SystemExit, match="conditional"):
         ev.evaluate("tile", str(tile / "G_ema.safetensors"), repetition=True, **kw)
+    lk = ev.evaluate("stone", str(out / "G_ema.safetensors"), leakage=True, **kw)["leakage"]
+    assert lk["size"] == 256 and lk["n"] == 48
+    assert all(0 <= lk[k]["median"] <= 1 and 0 <= lk[k]["mean"] <= 1 for k in ("samples", "data"))
+    assert lk["data"]["mean"] > 0 and lk["samples"] != lk["data"]
+    with pytest.raises(SystemExit, match="conditional"):
+        ev.evaluate("tile", str(tile / "G_ema.safetensors"), leakage=True, **kw)
 
 
 def test_period_correlation_tells_repeating_layouts():

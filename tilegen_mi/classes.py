@@ -33,9 +33,9 @@ class MaterialClass:
         metallic: the class has a metallic map (6 channels instead of 5).
         height_scale_512: per-pixel normal intensity at 512² pixels per tile; at ``res`` pixels the intensity
             is ``height_scale_512 * res / 512`` (the same relief over fewer pixels is steeper per pixel).
-        capture_init: latent initialisation of a capture (``"mean"``, ``"random"``, ``"embed"`` or ``"best"``):
-            the reference projector's, except tile's ``"best"`` (docs/capture.md, "Starting from the best of
-            several latents").
+        capture_init: latent initialisation of a capture (``"mean"``, ``"random"``, ``"embed"``, ``"best"`` or
+            ``"race"``): the reference projector's, except tile's ``"best"`` (docs/capture.md, "Starting from
+            the best of several latents") and metal's ``"race"`` (docs/capture.md, "A race of two starts").
         capture_region_weight: weight of a one-photo capture's region term when a pattern is given (0 = off;
             tile 0.1, measured on the real brick photos in docs/capture.md).
         height_init_ratio: initial capture normal intensity relative to the generator's training intensity.
@@ -92,7 +92,7 @@ CLASS_TABLE: dict = {
         height_init_ratio=1.0, embed_target={"albedo": 0.5, "roughness": 0.5, "metallic": None},
         augment={"hue": 0.1, "power": (0.8, 1.2), "rotate": True}, feature_scale_128=1.5),
     "metal": MaterialClass(
-        "metal", conditional=False, metallic=True, height_scale_512=5.0, capture_init="embed",
+        "metal", conditional=False, metallic=True, height_scale_512=5.0, capture_init="race",
         height_init_ratio=1.0, embed_target={"albedo": 0.5, "roughness": 0.3, "metallic": 0.9},
         augment={"hue": 0.1, "power": (0.9, 1.1), "rotate": True}, feature_scale_128=1.5),
 }

@@ -191,4 +191,29 @@ def highlight_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None)
     return float((lum * f).sum() / den)
 
 
-__all__ = ["PhotoTarget", "photo_like_target", "flash_falloff", "highlight_leakage"]
+def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None, step: int = 32) -> float:
+    """Mean |:func:`highlight_leakage`| of a periodic albedo over its circular shifts (every ``step`` pixels in
+    both directions): the leakage with the material's placement under the flash averaged out.
+
+    A capture translates the material at random on every step, so where its layout sits under the flash at
+    the final, unshifted pass is not chosen by the photo; a material with strong large-scale variation then
+    correlates with the falloff at one placement by chance, with either sign. This measure does not depend
+    on that placement: it is the level of correlation that the albedo's own large-scale variation gives.
+    :func:`highlight_leakage` at the final placement above this level points to light baked into the albedo.
+
+    Args:
+        albedo: (1, 3, H, W) linear albedo of a periodic material.
+        falloff: (1, 1, H, W) falloff image (default :func:`flash_falloff`).
+        step: shift spacing in pixels (>= 1).
+    """
+    if step < 1:
+        raise ValueError(f"step must be >= 1, got {step}")
+    h, w = albedo.shape[-2:]
+    if falloff is None:
+        falloff = flash_falloff(h)
+    vals = [abs(highlight_leakage(torch.roll(albedo, (dy, dx), (2, 3)), falloff))
+            for dy in range(0, h, step) for dx in range(0, w, step)]
+    return sum(vals) / len(vals)
+
+
+__all__ = ["PhotoTarget", "photo_like_target", "flash_falloff", "highlight_leakage", "placement_leakage"]
