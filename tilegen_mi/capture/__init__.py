@@ -4,7 +4,8 @@
 * :mod:`.inputs` — photo/pattern files to checked tensors (:func:`load_inputs`), the pattern-size rule.
 * :mod:`.params` — the two parametrisations: the generator's W+ and noise, or per-pixel maps.
 * :mod:`.losses` — the capture loss (style + 0.1 x L1 of 16x16 downsamples).
-* :mod:`.start` — the starting latent (``--init``: w_avg, a random latent, the embedding fit, the best of several).
+* :mod:`.start` — the starting latent (``--init``: w_avg, a random latent, the embedding fit, the best of
+  several, a race of two).
 * :mod:`.loop` — :func:`capture` (the optimisation), :func:`periodicity_error`.
 * :mod:`.target` — photo-like targets rendered from procedural materials.
 * :mod:`.report` — loss plot, ``report.html`` and the capture folder.

@@ -5,7 +5,7 @@ Variables (GAN method, ``method="gan"``):
 
 * ``ws`` (1, num_ws, w_dim): the W+ style vectors, initialised by ``init``:
   ``mean`` (the generator's ``w_avg``), ``random`` (one mapped random z), ``embed`` (W fitted to a flat
-  neutral material: albedo 0.5, roughness 0.5 — metal: roughness 0.3, metallic 0.9 — and a flat normal) or
+  neutral material: albedo 0.5, roughness 0.5 — metal: roughness 0.3, metallic 0.9 — and a flat normal),
   ``best`` (the lowest loss of ``w_avg`` and several random latents) or ``race`` (``embed`` and ``best`` each
   run the first ``race_steps`` steps, the lower loss goes on), see :mod:`.start`;
 * every noise map of the generator (N(0, 1) initialisation);
