@@ -642,6 +642,37 @@ def test_race_init_continues_the_lower_loss_start_exactly(stone_G, stone_target,
         opt.capture(stone_target.photo, "stone", init="race", race_steps=0, **kw)
 
 
+def test_stage_ends_with_the_lowest_window_after_a_late_runaway():
+    """A stage whose last window of full-resolution steps is far worse than its lowest window ends with that
+    window's variables (recorded, with a notice); one that keeps improving ends where it is."""
+    from tilegen_mi.capture.stage import KEEP_RATIO, KEEP_WINDOW, Stage
+
+    class Drifting:  # loss (x - t)^2 whose target jumps away after `jump` evaluations
+        cls, n = "stone", 2
+
+        def __init__(self, jump):
+            self.jump, self.calls = jump, 0
+            self.log_h, self.log_l = torch.tensor(0.0), torch.tensor(0.0)
+
+        def __call__(self, x, seed, dy=0, dx=0):
+            self.calls += 1
+            t = 0.0 if self.calls <= self.jump else 3.0
+            return {"total": ((x - t) ** 2).mean().view(1)}, x
+
+    for jump, restored in ((3 * KEEP_WINDOW, True), (10 ** 6, False)):
+        v = torch.full((1, 1, 2, 2), 0.5, requires_grad=True)
+        stage = Stage(Drifting(jump), opt.CaptureOptions(progress=False), 2, aligned=True)
+        stage.run("gan", 5 * KEEP_WINDOW, lambda: v * 1.0, [v], 0.05)
+        assert bool(stage.restorations) == restored
+        if restored:
+            r = stage.restorations[0]
+            assert r["last_window_loss"] > KEEP_RATIO * r["window_loss"] and r["window_end_step"] < jump
+            assert float(v.detach().abs().max()) < 0.1  # back near the first target, where the lowest window was
+            assert any("ending with that window's variables" in e for e in stage.events)
+        else:
+            assert float(v.detach().abs().max()) < 0.1 and not stage.events
+
+
 def test_capture_real_compares_with_a_baseline(tmp_path, capsys):
     """scripts/capture_real.py --baseline: per-photo ratios, the gate's verdict per class, one-line bad input."""
     import sys

@@ -306,6 +306,8 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
         final["init_selection"] = selection
     if race is not None:
         final["init_race"] = {k: v for k, v in race.items() if k != "init_selection"}
+    if stage.restorations:
+        final["restored"] = stage.restorations
     if region is not None:
         final["region_term"] = {"weight": region.weight, "photo_shift": region.shift,
                                 "correlation": round(region.correlation, 4),

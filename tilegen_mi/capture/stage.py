@@ -6,6 +6,8 @@
   (unless the loss is pixel-aligned), roll-back of a step that made the loss, a gradient or a variable
   non-finite (variables and Adam state restored, learning rate halved; after ``max_rollbacks`` the capture
   stops with :class:`~tilegen_mi.errors.CaptureDiverged`), one history record per step and progress.
+  A stage that ends far worse than it was (its last :data:`KEEP_WINDOW` full-resolution steps' mean loss above
+  :data:`KEEP_RATIO` times the lowest such window's) ends with the variables of that lowest window instead.
 """
 from __future__ import annotations
 
@@ -26,7 +28,14 @@ from ..periodic import shift_periodic
 from ..tiling import band_amplitudes
 from .options import CaptureOptions
 
-__all__ = ["Objective", "Stage", "window"]
+__all__ = ["Objective", "Stage", "window", "KEEP_WINDOW", "KEEP_RATIO"]
+
+#: steps per window of the stage's loss record (full-resolution steps only; the translations make single
+#: steps noisy)
+KEEP_WINDOW = 20
+#: a stage whose last window's mean loss exceeds this times its lowest window's ends with that window's
+#: variables (a late run-away of the scales or the latent; 22 metal captures without one end within 1.10)
+KEEP_RATIO = 1.25
 
 
 def window(mat: Material, n: int) -> Material:
@@ -108,6 +117,7 @@ class Stage:
     callback: Optional[Callable[[int, dict], Any]] = None
     history: list = field(default_factory=list)
     step_times: list = field(default_factory=list)
+    restorations: list = field(default_factory=list)
 
     def __post_init__(self):
         self.shift_gen = torch.Generator().manual_seed(int(self.options.seed) + 1)
@@ -128,6 +138,7 @@ class Stage:
             opt = torch.optim.Adam(variables, lr=lr, betas=(0.9, 0.999))
         lr = float(opt.param_groups[0]["lr"])
         rollbacks = 0
+        window, best, last = [], None, None  # full-resolution windows: (mean, end step, variables) of the lowest
         ticker = Progress(f"capture {self.objective.cls} ({name})", steps, options)
         for i in range(steps):
             step = offset + i
@@ -175,10 +186,26 @@ class Stage:
                    "seconds": time.perf_counter() - t0}
             self.step_times.append(rec["seconds"])
             self.history.append(rec)
+            if ok and obj is self.objective:
+                window.append(rec["total"])
+                if len(window) == KEEP_WINDOW:
+                    last = sum(window) / len(window)
+                    window = []
+                    if best is None or last < best[0]:
+                        best = (last, step, [v.detach().clone() for v in variables])
             ticker.update(i, rec)
             if self.callback is not None:
                 self.callback(step, rec)
         ticker.close()
+        if best is not None and last > KEEP_RATIO * best[0]:
+            with torch.no_grad():
+                for v, b in zip(variables, best[2]):
+                    v.copy_(b)
+            self.restorations.append({"stage": name, "window_end_step": best[1], "window_loss": round(best[0], 6),
+                                      "last_window_loss": round(last, 6)})
+            self.events.append(f"{name}: the last {KEEP_WINDOW} steps' mean loss {last:.4g} is above {KEEP_RATIO:g}x "
+                               f"the lowest window's ({best[0]:.4g}, steps up to {best[1]}); ending with that "
+                               f"window's variables")
         return opt
 
     def timings(self) -> dict:
