@@ -31,6 +31,13 @@ the means and the gate's verdict for classes without a pattern (``within_10pct``
 means at most 1.1x the baseline's) or with one (``contrast_kept`` on every photo); the ratio of the
 placement-averaged leakage means is reported beside the verdict.
 
+``--lattice-roll PX`` (a diagnostic, unconditional classes) rolls the generator's maps by PX pixels down and
+right before the capture sees them. The capture translates the material at random on every step, so nothing
+in it ties the material to the photo's frame except the generator's own layout lattice (its constant repeats
+every training-size tile) and the final, unshifted placement; a light baked at the flash would stay under
+the flash when the lattice moves, while structure that belongs to the lattice moves with it (docs/capture.md,
+"What the leakage at one placement measures"). The settings record it.
+
 ``--sheets DIR`` also writes small report sheets ``capture_<class>_<name>.png`` (re-render, 2x2 tiled
 render, maps; no photo pixels) for the first ``--sheet-count`` captures of each class.
 
@@ -126,6 +133,17 @@ def write_contact(path: Path, todo: list, extra_rows: list, own: tuple[str, dict
         grid.append((label, [Path(folders[p]) / "render.png" if p in folders else None for _, _, p in names]))
     contact_grid(path, grid, [n for _, n, _ in names])
     print(f"contact sheet: {path}", file=sys.stderr)
+
+
+def roll_maps(G, r: int) -> None:
+    """``--lattice-roll``: from now on ``G.synthesis`` returns its maps circularly rolled by ``r`` pixels in
+    both directions (the maps stay exactly periodic; the lattice of the generator's constant moves by ``r``)."""
+    synthesis = G.synthesis
+
+    def rolled(*args, **kwargs):
+        return torch.roll(synthesis(*args, **kwargs), (r, r), (2, 3))
+
+    G.synthesis = rolled
 
 
 def summarise(rows: list[dict], classes: list[str]) -> dict:
@@ -242,6 +260,8 @@ def main(argv=None) -> int:
     ap.add_argument("--generator-dir", default=None, help="folder with <class>.safetensors or "
                                                           "<class>/G_ema.safetensors (default: shipped weights)")
     ap.add_argument("--generator", default=None, help="one generator file or run folder for the (single) class")
+    ap.add_argument("--lattice-roll", type=int, default=0, metavar="PX",
+                    help="diagnostic, unconditional classes: roll the generator's maps by PX pixels (default 0)")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "capture_real")
     ap.add_argument("--sheets", type=Path, default=None, help="write small report sheets here (e.g. docs)")
     ap.add_argument("--sheet-count", type=int, default=1, help="sheets per class")
@@ -262,6 +282,14 @@ def main(argv=None) -> int:
         extra_rows = [contact_row(r) for r in args.contact_row]
         if args.contact is not None and not args.contact.parent.is_dir():
             raise ValueError(f"--contact {args.contact}: folder {args.contact.parent} does not exist; create it first")
+        if args.lattice_roll:
+            cond = [c for c in args.classes.split(",") if c.strip() in ("tile", "leather")]
+            if cond:
+                raise ValueError(f"--lattice-roll {args.lattice_roll}: {cond[0].strip()} is conditional (its layout "
+                                 f"follows the pattern); pass --classes stone or metal")
+            if not 0 < args.lattice_roll < args.size:
+                raise ValueError(f"--lattice-roll {args.lattice_roll}: pass a shift in 1..{args.size - 1} pixels "
+                                 f"(--size {args.size})")
         if args.no_capture and (args.contact is None or not extra_rows):
             raise ValueError("--no-capture only builds a contact sheet: pass --contact FILE and --contact-row")
     except ValueError as exc:
@@ -326,6 +354,8 @@ def main(argv=None) -> int:
         cls = e["class"]
         if cls not in gens:
             gens[cls] = load_model(cls, args.generator or args.generator_dir)[0]
+            if args.lattice_roll:
+                roll_maps(gens[cls], args.lattice_roll)
         name = Path(e["photo"]).stem
         photo, pattern, info = load_inputs(args.photos / e["photo"], cls,
                                            None if pat is None else args.photos / pat, size=args.size,
@@ -399,6 +429,8 @@ def main(argv=None) -> int:
                            "seed": d.seed if args.seed is None else args.seed,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}
+    if args.lattice_roll:
+        result["settings"]["lattice_roll"] = args.lattice_roll
     if baseline is not None:
         compare_to_baseline(result, baseline)
         result["baseline"] = str(args.baseline)

@@ -721,6 +721,31 @@ def test_capture_real_compares_with_a_baseline(tmp_path, capsys):
     assert cr.main(["--baseline", str(good), "--photos", str(tmp_path / "none")]) == 0  # no photos: skipped
 
 
+def test_capture_real_lattice_roll(tmp_path, capsys):
+    """scripts/capture_real.py --lattice-roll: the generator's maps move by the roll and stay exactly periodic;
+    conditional classes and shifts outside the material are refused with one line before any work."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import capture_real as cr
+
+    G = _tiny("metal")
+    z = torch.randn(1, G.z_dim, generator=torch.Generator().manual_seed(3))
+    noise = G.make_noise(1, 64, generator=torch.Generator().manual_seed(4))
+    big = [n.repeat(1, 1, 2, 2) for n in noise]
+    with torch.no_grad():
+        plain = G(z, None, noise=noise, size=64)
+        cr.roll_maps(G, 24)
+        rolled, tiled = G(z, None, noise=noise, size=64), G(z, None, noise=big, size=128)
+    assert torch.equal(rolled, torch.roll(plain, (24, 24), (2, 3))) and not torch.equal(rolled, plain)
+    assert torch.allclose(tiled, rolled.repeat(1, 1, 2, 2), atol=1e-5)  # still one exact tile
+    for argv, words in ((["--classes", "metal,tile", "--lattice-roll", "8"], ("--lattice-roll 8", "tile", "metal")),
+                        (["--classes", "metal", "--size", "64", "--lattice-roll", "64"], ("1..63", "--size 64"))):
+        assert cr.main(argv + ["--photos", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and all(w in err[0] for w in words)
+
+
 def test_capture_real_contact_sheet_of_earlier_runs(tmp_path, capsys):
     """scripts/capture_real.py --no-capture --contact: one column per selected photo, one row per run; a photo
     a run did not capture stays a grey gap; bad rows fail in one line before anything runs."""
