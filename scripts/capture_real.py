@@ -72,6 +72,7 @@ from pathlib import Path
 import torch
 
 from tilegen_mi.capture.options import CLASS_INIT, CLASS_REGION_WEIGHT, INITS
+from tilegen_mi.classes import CLASS_TABLE
 from tilegen_mi.progress import progress
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -283,9 +284,10 @@ def main(argv=None) -> int:
         if args.contact is not None and not args.contact.parent.is_dir():
             raise ValueError(f"--contact {args.contact}: folder {args.contact.parent} does not exist; create it first")
         if args.lattice_roll:
-            cond = [c for c in args.classes.split(",") if c.strip() in ("tile", "leather")]
+            cond = [c.strip() for c in args.classes.split(",") if c.strip() in CLASS_TABLE
+                    and CLASS_TABLE[c.strip()].conditional]
             if cond:
-                raise ValueError(f"--lattice-roll {args.lattice_roll}: {cond[0].strip()} is conditional (its layout "
+                raise ValueError(f"--lattice-roll {args.lattice_roll}: {cond[0]} is conditional (its layout "
                                  f"follows the pattern); pass --classes stone or metal")
             if not 0 < args.lattice_roll < args.size:
                 raise ValueError(f"--lattice-roll {args.lattice_roll}: pass a shift in 1..{args.size - 1} pixels "

@@ -34,7 +34,7 @@ __all__ = ["Objective", "Stage", "window", "KEEP_WINDOW", "KEEP_RATIO"]
 #: steps noisy)
 KEEP_WINDOW = 20
 #: a stage whose last window's mean loss exceeds this times its lowest window's ends with that window's
-#: variables (a late run-away of the scales or the latent; 22 metal captures without one end within 1.10)
+#: variables (a late run-away of the scales or the latent; the metal race captures without one end within 1.17)
 KEEP_RATIO = 1.25
 
 
@@ -138,7 +138,7 @@ class Stage:
             opt = torch.optim.Adam(variables, lr=lr, betas=(0.9, 0.999))
         lr = float(opt.param_groups[0]["lr"])
         rollbacks = 0
-        window, best, last = [], None, None  # full-resolution windows: (mean, end step, variables) of the lowest
+        recent, best, last = [], None, None  # full-resolution windows: (mean, end step, variables) of the lowest
         ticker = Progress(f"capture {self.objective.cls} ({name})", steps, options)
         for i in range(steps):
             step = offset + i
@@ -187,10 +187,10 @@ class Stage:
             self.step_times.append(rec["seconds"])
             self.history.append(rec)
             if ok and obj is self.objective:
-                window.append(rec["total"])
-                if len(window) == KEEP_WINDOW:
-                    last = sum(window) / len(window)
-                    window = []
+                recent.append(rec["total"])
+                if len(recent) == KEEP_WINDOW:
+                    last = sum(recent) / len(recent)
+                    recent = []
                     if best is None or last < best[0]:
                         best = (last, step, [v.detach().clone() for v in variables])
             ticker.update(i, rec)
