@@ -18,7 +18,9 @@ repository) and is checked for:
   amplitude of its lowest spatial frequency, one period per tile, relative to its mean; a band at the tile
   boundaries when large), the highlight leakage (:func:`~tilegen_mi.capture.target.highlight_leakage`) and,
   beside it, the same leakage averaged over the material's placements under the flash
-  (:func:`~tilegen_mi.capture.target.placement_leakage`, ``leakage_placement``; reported, not in the verdict);
+  (:func:`~tilegen_mi.capture.target.placement_leakage`, ``leakage_placement``) and its size in the
+  albedo's own units (:func:`~tilegen_mi.capture.target.leakage_amplitude`, ``leakage_amplitude``: how much
+  brighter the albedo is under the flash, relative to its mean); the last two are reported, not in the verdict;
 * conditional classes (the prior's gate): the pattern contrast of photo and re-render
   (:func:`~tilegen_mi.capture.validate.pattern_contrast`: mean luminance inside / outside the pattern, aligned
   by the circular shift of strongest correlation) and whether the re-render keeps it (same side of 1, within
@@ -29,7 +31,7 @@ gate records once) compares every capture with the baseline's capture of the sam
 distances, the change of |highlight leakage| and whether the baseline kept the contrast; per class, the ratios of
 the means and the gate's verdict for classes without a pattern (``within_10pct``: style distance and |leakage|
 means at most 1.1x the baseline's) or with one (``contrast_kept`` on every photo); the ratio of the
-placement-averaged leakage means is reported beside the verdict.
+placement-averaged leakage means and of the mean |leakage amplitude| are reported beside the verdict.
 
 ``--lattice-roll PX`` (a diagnostic, unconditional classes) rolls the generator's maps by PX pixels down and
 right before the capture sees them. The capture translates the material at random on every step, so nothing
@@ -43,7 +45,9 @@ render, maps; no photo pixels) for the first ``--sheet-count`` captures of each 
 
 ``--merge A.json B.json`` joins the outputs of one run split over processes (disjoint ``--only`` lists, the
 same settings) into one result with the per-class summary over all photos and, with ``--baseline``, the
-comparison; it captures nothing.
+comparison; it captures nothing. ``--remeasure ROOT`` first recomputes the leakage measures of every merged
+row from the maps its capture folder saved (``material/``; a row's ``folder`` relative to ROOT when it is
+relative), so a record gains a measure added after its captures ran.
 
 ``--contact FILE`` writes the gate's contact sheet: the re-renders only (no photo pixels), one column per
 selected photo, one row per ``--contact-row LABEL=DIR[,DIR...]`` (the ``--out`` folders of earlier runs, e.g.
@@ -168,7 +172,46 @@ def summarise(rows: list[dict], classes: list[str]) -> dict:
         placed = [r["leakage_placement"] for r in done if r.get("leakage_placement") is not None]
         if placed:
             summary[cls]["leakage_placement_mean"] = sum(placed) / len(placed)
+        amp = [abs(r["leakage_amplitude"]) for r in done if r.get("leakage_amplitude") is not None]
+        if amp:
+            summary[cls]["leakage_amplitude_abs_mean"] = sum(amp) / len(amp)
     return summary
+
+
+def leakage_measures(albedo: torch.Tensor, size: int) -> dict:
+    """The leakage fields of a capture row from its (1, 3, H, W) linear albedo and the photo's size: the
+    correlation and the amplitude over the photo's extent and, for a material of exactly that extent (its
+    placements are its shifts), the placement-averaged correlation."""
+    from tilegen_mi.capture.target import highlight_leakage, leakage_amplitude, placement_leakage
+
+    seen = albedo[..., :size, :size]
+    out = {"leakage": round(float(highlight_leakage(seen)), 4), "leakage_amplitude": round(leakage_amplitude(seen), 4)}
+    if tuple(albedo.shape[-2:]) == (size, size):
+        out["leakage_placement"] = round(placement_leakage(albedo), 4)
+    return out
+
+
+def remeasure(result: dict, root: Path) -> dict:
+    """Recompute :func:`leakage_measures` of every finished row of ``result`` in place from the maps its
+    capture folder saved (a relative ``folder`` is taken under ``root``); ``ValueError`` (one line) when a
+    folder has no saved material. Returns ``result``."""
+    from tilegen_mi.maps.io import load_material
+
+    size = (result.get("settings") or {}).get("size")
+    if not isinstance(size, int):
+        raise ValueError("--remeasure: the result records no capture size in its settings; remeasure only "
+                         "results of this script")
+    for r in result["rows"]:
+        if not r.get("finished"):
+            continue
+        folder = Path(r.get("folder", ""))
+        folder = folder if folder.is_absolute() else root / folder
+        if not (folder / "material").is_dir():
+            raise ValueError(f"--remeasure {root}: {folder / 'material'} does not exist; pass the folder the "
+                             f"captures of {r['photo']} were written under (their --out)")
+        r.update(leakage_measures(load_material(folder / "material").albedo, size))
+    result["summary"] = summarise(result["rows"], list(result["summary"]))
+    return result
 
 
 def read_result(path: Path, flag: str) -> dict:
@@ -229,6 +272,11 @@ def compare_to_baseline(result: dict, baseline: dict) -> dict:
             out["leakage_placement_mean_ratio"] = round(
                 mean([r["leakage_placement"] for r, _ in placed]) / max(mean([b["leakage_placement"] for _, b in placed]),
                                                                       1e-12), 4)
+        amp = [(r, b) for r, b in pairs if "leakage_amplitude" in r and "leakage_amplitude" in b]
+        if amp:  # reported beside the verdict
+            out["leakage_amplitude_abs_mean_ratio"] = round(
+                mean([abs(r["leakage_amplitude"]) for r, _ in amp])
+                / max(mean([abs(b["leakage_amplitude"]) for _, b in amp]), 1e-12), 4)
         if any("contrast_kept" in r for r, _ in pairs):
             out["contrast_kept_all"] = all(r.get("contrast_kept") for r, _ in pairs)
             out["baseline_contrast_kept"] = sum(1 for _, b in pairs if b.get("contrast_kept"))
@@ -277,6 +325,9 @@ def main(argv=None) -> int:
     ap.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
                     help="merge earlier --json outputs of the same settings (e.g. two processes of five photos each) "
                          "into one result, compared with --baseline; captures nothing")
+    ap.add_argument("--remeasure", type=Path, default=None, metavar="ROOT",
+                    help="with --merge: recompute the leakage measures from the captures' saved maps (relative "
+                         "capture folders are under ROOT)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     try:  # checked before any capture
@@ -292,6 +343,8 @@ def main(argv=None) -> int:
             if not 0 < args.lattice_roll < args.size:
                 raise ValueError(f"--lattice-roll {args.lattice_roll}: pass a shift in 1..{args.size - 1} pixels "
                                  f"(--size {args.size})")
+        if args.remeasure is not None and not args.merge:
+            raise ValueError(f"--remeasure {args.remeasure}: it re-measures merged results; pass --merge JSON too")
         if args.no_capture and (args.contact is None or not extra_rows):
             raise ValueError("--no-capture only builds a contact sheet: pass --contact FILE and --contact-row")
     except ValueError as exc:
@@ -307,6 +360,8 @@ def main(argv=None) -> int:
     if args.merge:
         try:
             result = merge_results([read_result(f, "--merge") for f in args.merge])
+            if args.remeasure is not None:
+                remeasure(result, args.remeasure)
         except ValueError as exc:
             print(exc, file=sys.stderr)
             return 2
@@ -328,7 +383,6 @@ def main(argv=None) -> int:
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
-    from tilegen_mi.capture.target import highlight_leakage, placement_leakage
     from tilegen_mi.capture.validate import contrast_kept, pattern_contrast
     from tilegen_mi.tiling import boundary_band, seam_ratio
 
@@ -396,9 +450,7 @@ def main(argv=None) -> int:
             cr = pattern_contrast(tonemap(res.render), pattern[..., :args.size, :args.size])
             row.update(contrast_photo=round(cp["contrast"], 4), contrast_render=round(cr["contrast"], 4),
                        contrast_kept=contrast_kept(cp["contrast"], cr["contrast"]))
-        row["leakage"] = round(float(highlight_leakage(m.albedo[..., :args.size, :args.size])), 4)
-        if m.size == (args.size, args.size):  # a material of the photo's extent: its placements are its shifts
-            row["leakage_placement"] = round(placement_leakage(m.albedo), 4)
+        row.update(leakage_measures(m.albedo, args.size))
         rows.append(row)
         if args.sheets and sheets.get(cls, 0) < args.sheet_count:
             sheets[cls] = sheets.get(cls, 0) + 1

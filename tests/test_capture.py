@@ -71,6 +71,26 @@ def test_highlight_leakage_detects_baked_flash():
     assert highlight_leakage(clean * (0.5 + f), f) > 0.8
 
 
+def test_leakage_amplitude_is_the_size_of_the_baked_light():
+    """An albedo brightened by a fraction ``a`` of itself toward the flash gives amplitude a / (1 + a * mean),
+    whatever its scale; an albedo darkened toward the flash gives the opposite sign; an almost uniform albedo
+    with an invisible gradient correlates strongly with the falloff but has an amplitude near 0."""
+    from tilegen_mi.capture.target import leakage_amplitude
+
+    f = flash_falloff(64)
+    fn = (f - f.min()) / (f.max() - f.min())
+    g = torch.Generator().manual_seed(2)
+    base = 0.3 + 0.1 * torch.rand(1, 3, 64, 64, generator=g)
+    for a in (0.2, 0.05):
+        lit = 0.4 * (1 + a * fn).expand(1, 3, 64, 64)
+        assert leakage_amplitude(lit, f) == pytest.approx(a / (1 + a * float(fn.mean())), rel=1e-5)
+        assert leakage_amplitude(7.0 * lit, f) == pytest.approx(leakage_amplitude(lit, f), rel=1e-6)
+    assert abs(leakage_amplitude(base, f)) < 0.02
+    assert leakage_amplitude(base * (1 + 0.3 * fn), f) > 0.15 > -0.15 > leakage_amplitude(base * (1 - 0.3 * fn), f)
+    faint = 0.4 * (1 + 1e-4 * fn).expand(1, 3, 64, 64)
+    assert highlight_leakage(faint, f) > 0.9 and abs(leakage_amplitude(faint, f)) < 2e-4
+
+
 def test_placement_leakage_ignores_where_a_periodic_albedo_sits():
     """The placement-averaged leakage is the same for every shift of the albedo on its grid, never below
     the smallest and never above the largest leakage of the shifts, and small for fine-grained albedo."""
@@ -819,6 +839,42 @@ def test_capture_real_merges_the_parts_of_one_run(tmp_path, capsys):
     assert [r["photo"] for r in out["rows"]] == ["a", "b", "c"] and s["captures"] == 3 and s["tileable"] == 3
     assert s["style_distance_mean"] == pytest.approx(0.004) and s["leakage_mean"] == pytest.approx(0.004)
     assert s["vs_baseline"]["style_distance_mean_ratio"] == pytest.approx(2.0) and not s["vs_baseline"]["within_10pct"]
+    assert "leakage_amplitude_abs_mean_ratio" not in s["vs_baseline"]  # older records have no amplitude
+
+    # --remeasure: the leakage measures come back from each capture's saved maps (relative folders under ROOT)
+    from tilegen_mi.capture.target import flash_falloff as falloff, highlight_leakage as corr, leakage_amplitude
+    from tilegen_mi.maps.io import save_material
+    from tilegen_mi.maps.material import Material
+
+    fn = falloff(32)
+    fn = (fn - fn.min()) / (fn.max() - fn.min())
+    mats = {}
+    for name, a in (("a", 0.2), ("b", -0.1), ("c", 0.0)):
+        m = Material.constant((32, 32), albedo=(0.5, 0.4, 0.3), roughness=0.5, height=0.5)
+        mats[name] = m = Material(albedo=m.albedo * (1 + a * fn), height=m.height, roughness=m.roughness)
+        save_material(m, tmp_path / "caps" / f"stone_{name}" / "material")
+    small = {**settings, "size": 32}
+    for i, names in enumerate((("a", "b"), ("c",))):
+        files[i].write_text(json.dumps({"settings": small, "rows": [
+            {**row(n, 0.002, 0.0), "folder": f"stone_{n}"} for n in names]}))
+    assert cr.main(["--merge", str(files[0]), str(files[1]), "--remeasure", str(tmp_path / "caps"),
+                    "--baseline", str(files[2])]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for r in out["rows"]:
+        al = mats[r["photo"]].albedo
+        assert r["leakage_amplitude"] == pytest.approx(leakage_amplitude(al), abs=1e-4)
+        assert r["leakage"] == pytest.approx(corr(al), abs=1e-4) and "leakage_placement" in r
+    assert out["rows"][0]["leakage_amplitude"] > 0.1 > 0.0 > out["rows"][1]["leakage_amplitude"]
+    assert out["summary"]["stone"]["leakage_amplitude_abs_mean"] == pytest.approx(
+        sum(abs(r["leakage_amplitude"]) for r in out["rows"]) / 3)
+    for bad_args, needle in ((["--remeasure", str(tmp_path / "nowhere")], "stone_a"),
+                             (["--remeasure", str(tmp_path)], "stone_a")):
+        assert cr.main(["--merge", str(files[0]), *bad_args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0]
+    assert cr.main(["--remeasure", str(tmp_path)]) == 2
+    assert "--merge" in capsys.readouterr().err
+
     other = tmp_path / "other.json"
     other.write_text(json.dumps({**parts[1], "settings": {**settings, "steps": 150}}))
     for bad, needle in (([files[0], other], "settings"), ([files[0], files[0]], "more than one part"),

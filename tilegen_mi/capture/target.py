@@ -178,17 +178,43 @@ def highlight_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None)
         albedo: (1, 3, H, W) linear albedo.
         falloff: (1, 1, H, W) falloff image (default :func:`flash_falloff`).
     """
+    lum, f, _ = _centred(albedo, falloff)
+    den = (lum.norm() * f.norm()).clamp_min(1e-12)
+    return float((lum * f).sum() / den)
+
+
+def _centred(albedo: torch.Tensor, falloff: torch.Tensor | None):
+    """Albedo luminance and falloff (rescaled to [0, 1]) as flat vectors with their means removed; the mean
+    luminance third."""
     h, w = albedo.shape[-2:]
     if falloff is None:
         falloff = flash_falloff(h)
     if falloff.shape[-2:] != (h, w):
         falloff = torch.nn.functional.interpolate(falloff, size=(h, w), mode="bilinear", align_corners=False)
-    lum = luminance(albedo.detach()).flatten()
-    f = falloff.detach().flatten()
-    lum = lum - lum.mean()
-    f = f - f.mean()
-    den = (lum.norm() * f.norm()).clamp_min(1e-12)
-    return float((lum * f).sum() / den)
+    lum = luminance(albedo.detach()).flatten().double()
+    f = falloff.detach().flatten().double()
+    f = (f - f.min()) / (f.max() - f.min()).clamp_min(1e-12)
+    return lum - lum.mean(), f - f.mean(), lum.mean()
+
+
+def leakage_amplitude(albedo: torch.Tensor, falloff: torch.Tensor | None = None) -> float:
+    """How much brighter the albedo is under the flash, relative to its mean: the least-squares slope of the
+    albedo's luminance on the flash falloff rescaled to [0, 1] (0 where the falloff is least, 1 at the
+    highlight's centre), divided by the mean luminance.
+
+    0.05 means the albedo brightens by 5 % of its mean from the darkest part of the falloff to the highlight's
+    centre; negative values mean it darkens toward the flash. Unlike :func:`highlight_leakage`, a correlation,
+    which does not depend on the albedo's contrast (an almost uniform albedo with an invisible gradient can
+    correlate strongly), this is the size of the baked light in the albedo's own units. Invariant to the
+    albedo's scale.
+
+    Args:
+        albedo: (1, 3, H, W) linear albedo.
+        falloff: (1, 1, H, W) falloff image (default :func:`flash_falloff`).
+    """
+    lum, f, mean = _centred(albedo, falloff)
+    slope = (lum * f).sum() / (f * f).sum().clamp_min(1e-12)
+    return float(slope / mean.clamp_min(1e-12))
 
 
 def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None, step: int = 32) -> float:
@@ -216,4 +242,4 @@ def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None,
     return sum(vals) / len(vals)
 
 
-__all__ = ["PhotoTarget", "photo_like_target", "flash_falloff", "highlight_leakage", "placement_leakage"]
+__all__ = ["PhotoTarget", "photo_like_target", "flash_falloff", "highlight_leakage", "leakage_amplitude", "placement_leakage"]
