@@ -411,6 +411,23 @@ def test_plan_states_are_committed_states_of_their_class():
         _check_state(path, cls, 25)
 
 
+def test_plan_candidates_are_generators_of_their_class():
+    """A gated candidate that plan.json names (``<class>_pilot.candidate``, the path first) loads as a finite
+    generator of that class, under the 25 MB a committed file may have."""
+    from tilegen_mi.nets import load_model
+
+    root = Path(__file__).resolve().parents[1]
+    plan = json.loads((root / "tilegen_mi" / "weights" / "resume" / "plan.json").read_text())
+    named = {v["class"]: v["candidate"].split(":")[0] for v in plan.values()
+             if isinstance(v, dict) and isinstance(v.get("candidate"), str) and "class" in v}
+    for cls, rel in named.items():
+        path = root / rel
+        assert path.is_file() and path.stat().st_size < 25e6, rel
+        G, meta = load_model(path)
+        assert G.cfg.material_class == cls and meta.get("material_class") == cls
+        assert all(torch.isfinite(p).all() for p in G.parameters())
+
+
 @pytest.mark.parametrize("cls", ["tile", "leather", "stone", "metal"])
 def test_committed_state_is_compact_finite_and_resumable(cls):
     """The state committed for a fresh machine: compact (<= 15 MB), finite, of its class, and its options
