@@ -18,7 +18,9 @@ import pytest
 import torch
 
 from tilegen_mi.cli import main
+from tilegen_mi.capture.target import highlight_leakage, leakage_amplitude
 from tilegen_mi.maps import save_image
+from tilegen_mi.maps.io import load_material
 
 SIZE = 32
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,7 +69,13 @@ def check_first_run(out: Path, err: str) -> dict:
         assert rec["options"]["threads"] == 1 and rec["generator"]["sha256"] == s["generators"]["stone"]["sha256"]
         assert (out / f"p{k}" / "material" / "maps.exr").is_file()
         assert items[f"p{k}"]["style_distance"] > 0 and items[f"p{k}"]["report"] == f"p{k}/report.html"
+        # the leakage numbers are those of the saved albedo, in the summary as in run.json
+        albedo = load_material(out / f"p{k}" / "material").albedo[..., :SIZE, :SIZE]
+        assert rec["batch"]["leakage_amplitude"] == pytest.approx(leakage_amplitude(albedo), abs=2e-4)
+        assert rec["batch"]["leakage"] == pytest.approx(highlight_leakage(albedo), abs=2e-4)
+        assert items[f"p{k}"]["leakage_amplitude"] == rec["batch"]["leakage_amplitude"]
     page = (out / "index.html").read_text()
+    assert "<th class=\"s\" data-num=\"1\">leakage amplitude</th>" in page
     assert "p0/report.html" in page and "p0/render.png" in page and "p0/target.png" in page
     assert (out / "contact.png").is_file() and not leftovers(out)
     # every worker loaded the generator once, however many captures it ran

@@ -4,7 +4,8 @@
   (input, backend, workers x threads, precision, options, generators), the counts, the generator loads of the
   workers, and one record per capture: ``name``, ``class``, ``photo``, ``status`` (``pending``, ``running``,
   ``done``, ``skipped``, ``failed``, ``interrupted``), ``attempts``, ``seconds``, ``style_distance``,
-  ``leakage`` (flash-highlight leakage of the albedo, near 0 is good), ``seam_ratio`` (worst map; about 1 =
+  ``leakage`` (flash-highlight leakage of the albedo: its correlation with the flash falloff, near 0 is good),
+  ``leakage_amplitude`` (how much brighter the albedo is under the flash, relative to its mean), ``seam_ratio`` (worst map; about 1 =
   tileable), ``error`` (one line), ``worker``, ``fingerprint``, ``report``.
 * ``index.html``: the contact sheet of all captures, the photo as used beside the re-render and the 2x2 tiled
   render, with the numbers, sortable by any column (click a header; sorted by style distance first), each row
@@ -41,7 +42,9 @@ def capture_metrics(folder) -> dict:
     except (OSError, ValueError):
         return {}
     final, seam = rec.get("final") or {}, rec.get("seam_ratio") or {}
-    return {"style_distance": final.get("style_distance"), "leakage": (rec.get("batch") or {}).get("leakage"),
+    batch = rec.get("batch") or {}
+    return {"style_distance": final.get("style_distance"), "leakage": batch.get("leakage"),
+            "leakage_amplitude": batch.get("leakage_amplitude"),
             "seam_ratio": max(seam.values()) if seam else None, "seam_ratios": seam,
             "capture_seconds": (rec.get("timings") or {}).get("total"), "files": rec.get("files") or {}}
 
@@ -103,7 +106,7 @@ def write_index(folder, summary: dict) -> Path:
 
     folder = Path(folder)
     heads = [("capture", 0), ("class", 0), ("status", 0)] + [(label, None) for _, label in _IMAGES] + [
-        ("style distance", 1), ("leakage", 1), ("seam ratio", 1), ("time (s)", 1), ("attempts", 1), ("error", 0)]
+        ("style distance", 1), ("leakage", 1), ("leakage amplitude", 1), ("seam ratio", 1), ("time (s)", 1), ("attempts", 1), ("error", 0)]
     th = "".join(f'<th class="s" data-num="{n}">{html.escape(h)}</th>' if n is not None else
                  f"<th>{html.escape(h)}</th>" for h, n in heads)
     rows = []
@@ -114,7 +117,8 @@ def write_index(folder, summary: dict) -> Path:
         cells = [f"<td>{link}</td>", f"<td>{html.escape(str(it.get('class')))}</td>",
                  f"<td>{html.escape(str(it.get('status')))}</td>"]
         cells += [_img(src, label) for src, (_, label) in zip(_sources(folder, it), _IMAGES)]
-        for key, fmt in (("style_distance", ".4g"), ("leakage", "+.3f"), ("seam_ratio", ".3f"), ("seconds", ".1f"),
+        for key, fmt in (("style_distance", ".4g"), ("leakage", "+.3f"), ("leakage_amplitude", "+.3f"),
+                         ("seam_ratio", ".3f"), ("seconds", ".1f"),
                          ("attempts", "d")):
             text, v = _num(it.get(key), fmt)
             cells.append(f'<td data-v="{v}">{text}</td>')
@@ -133,7 +137,8 @@ def write_index(folder, summary: dict) -> Path:
 <h1>tilegen batch: {html.escape(str(summary.get('input')))}</h1>
 <p>{html.escape(counts)}; {html.escape(run)}. All numbers are in <a href="{SUMMARY_FILE}">{SUMMARY_FILE}</a>.{contact}</p>
 <p class="muted">Click a header to sort. Style distance: to the photo (lower is better); leakage: correlation of
-the albedo with the flash falloff (near 0 is good); seam ratio: worst map (about 1 = tileable).</p>
+the albedo with the flash falloff (near 0 is good); leakage amplitude: how much brighter the albedo is under the
+flash, as a fraction of its mean (0.05 = 5 %); seam ratio: worst map (about 1 = tileable).</p>
 <table id="captures"><thead><tr>{th}</tr></thead><tbody>
 {chr(10).join(rows)}
 </tbody></table>

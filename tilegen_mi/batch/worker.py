@@ -34,14 +34,17 @@ def limit_threads(threads: int, environ_only: bool = False) -> None:
     torch.set_num_threads(threads)
 
 
-def _leakage(res, size: int):
-    """Flash-highlight leakage of the captured albedo in the photo's window (None where it cannot be had)."""
-    from ..capture.target import highlight_leakage
+def _leakage(res, size: int) -> dict:
+    """Flash-highlight leakage of the captured albedo in the photo's window: ``leakage`` (the correlation with
+    the flash falloff) and ``leakage_amplitude`` (how much brighter the albedo is under the flash, relative to
+    its mean); None where they cannot be had."""
+    from ..capture.target import highlight_leakage, leakage_amplitude
 
     try:
-        return round(highlight_leakage(res.material.albedo[..., :size, :size]), 4)
+        seen = res.material.albedo[..., :size, :size]
+        return {"leakage": round(highlight_leakage(seen), 4), "leakage_amplitude": round(leakage_amplitude(seen), 4)}
     except Exception:  # a metric never fails a capture
-        return None
+        return {"leakage": None, "leakage_amplitude": None}
 
 
 class Worker:
@@ -96,7 +99,7 @@ class Worker:
         G = self.generator(task["class"], task["generator"]) if options.method == "gan" else None
 
         def report(res):
-            record = dict(task["record"], leakage=_leakage(res, options.size))
+            record = dict(task["record"], **_leakage(res, options.size))
             return {"command": list(task["command"]), "extra": {"batch": record}}
 
         job = CaptureJob(cls=task["class"], out=task["out"], photos=list(task["photos"]), options=options,
