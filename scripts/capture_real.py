@@ -178,23 +178,11 @@ def summarise(rows: list[dict], classes: list[str]) -> dict:
     return summary
 
 
-def leakage_measures(albedo: torch.Tensor, size: int) -> dict:
-    """The leakage fields of a capture row from its (1, 3, H, W) linear albedo and the photo's size: the
-    correlation and the amplitude over the photo's extent and, for a material of exactly that extent (its
-    placements are its shifts), the placement-averaged correlation."""
-    from tilegen_mi.capture.target import highlight_leakage, leakage_amplitude, placement_leakage
-
-    seen = albedo[..., :size, :size]
-    out = {"leakage": round(float(highlight_leakage(seen)), 4), "leakage_amplitude": round(leakage_amplitude(seen), 4)}
-    if tuple(albedo.shape[-2:]) == (size, size):
-        out["leakage_placement"] = round(placement_leakage(albedo), 4)
-    return out
-
-
 def remeasure(result: dict, root: Path) -> dict:
-    """Recompute :func:`leakage_measures` of every finished row of ``result`` in place from the maps its
-    capture folder saved (a relative ``folder`` is taken under ``root``); ``ValueError`` (one line) when a
-    folder has no saved material. Returns ``result``."""
+    """Recompute :func:`~tilegen_mi.capture.target.leakage_measures` of every finished row of ``result`` in
+    place from the maps its capture folder saved (a relative ``folder`` is taken under ``root``);
+    ``ValueError`` (one line) when a folder has no saved material. Returns ``result``."""
+    from tilegen_mi.capture.target import leakage_measures
     from tilegen_mi.maps.io import load_material
 
     size = (result.get("settings") or {}).get("size")
@@ -383,6 +371,7 @@ def main(argv=None) -> int:
     from tilegen_mi.maps.color import tonemap
     from tilegen_mi.maps.resample import resize
     from tilegen_mi.render import render_tiled
+    from tilegen_mi.capture.target import leakage_measures
     from tilegen_mi.capture.validate import contrast_kept, pattern_contrast
     from tilegen_mi.tiling import boundary_band, seam_ratio
 

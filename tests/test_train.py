@@ -412,14 +412,13 @@ def test_plan_states_are_committed_states_of_their_class():
 
 
 def test_plan_candidates_are_generators_of_their_class():
-    """A gated candidate that plan.json names (``<class>_pilot.candidate``, the path first) loads as a finite
-    generator of that class, under the 25 MB a committed file may have."""
+    """A gated candidate that plan.json names (``<class>_pilot.candidate.file``) loads as a finite generator of
+    that class, under the 25 MB a committed file may have."""
     from tilegen_mi.nets import load_model
 
     root = Path(__file__).resolve().parents[1]
     plan = json.loads((root / "tilegen_mi" / "weights" / "resume" / "plan.json").read_text())
-    named = {v["class"]: v["candidate"].split(":")[0] for v in plan.values()
-             if isinstance(v, dict) and isinstance(v.get("candidate"), str) and "class" in v}
+    named = {v["class"]: v["candidate"]["file"] for v in plan.values() if isinstance(v, dict) and "candidate" in v}
     for cls, rel in named.items():
         path = root / rel
         assert path.is_file() and path.stat().st_size < 25e6, rel

@@ -35,14 +35,12 @@ def limit_threads(threads: int, environ_only: bool = False) -> None:
 
 
 def _leakage(res, size: int) -> dict:
-    """Flash-highlight leakage of the captured albedo in the photo's window: ``leakage`` (the correlation with
-    the flash falloff) and ``leakage_amplitude`` (how much brighter the albedo is under the flash, relative to
-    its mean); None where they cannot be had."""
-    from ..capture.target import highlight_leakage, leakage_amplitude
+    """Flash-highlight leakage of the captured albedo (:func:`~tilegen_mi.capture.target.leakage_measures`);
+    None where it cannot be had."""
+    from ..capture.target import leakage_measures
 
     try:
-        seen = res.material.albedo[..., :size, :size]
-        return {"leakage": round(highlight_leakage(seen), 4), "leakage_amplitude": round(leakage_amplitude(seen), 4)}
+        return leakage_measures(res.material.albedo, size)
     except Exception:  # a metric never fails a capture
         return {"leakage": None, "leakage_amplitude": None}
 

@@ -242,4 +242,17 @@ def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None,
     return sum(vals) / len(vals)
 
 
-__all__ = ["PhotoTarget", "photo_like_target", "flash_falloff", "highlight_leakage", "leakage_amplitude", "placement_leakage"]
+def leakage_measures(albedo: torch.Tensor, size: int) -> dict:
+    """The leakage numbers of a capture from its (1, 3, H, W) linear albedo and the photo's side ``size``:
+    ``leakage`` (:func:`highlight_leakage`) and ``leakage_amplitude`` (:func:`leakage_amplitude`) over the
+    photo's window, rounded to 4 decimals, and, for a material of exactly the photo's extent (its placements
+    are its shifts), ``leakage_placement`` (:func:`placement_leakage`)."""
+    seen = albedo[..., :size, :size]
+    out = {"leakage": round(highlight_leakage(seen), 4), "leakage_amplitude": round(leakage_amplitude(seen), 4)}
+    if tuple(albedo.shape[-2:]) == (size, size):
+        out["leakage_placement"] = round(placement_leakage(albedo), 4)
+    return out
+
+
+__all__ = ["PhotoTarget", "photo_like_target", "flash_falloff", "highlight_leakage", "leakage_amplitude",
+           "placement_leakage", "leakage_measures"]
