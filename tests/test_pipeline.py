@@ -2,6 +2,7 @@
 write through :class:`tilegen_mi.output.OutputFolder`, check everything before work and resolve models one way.
 Each test here failed on the code before the pipeline existed."""
 import json
+import math
 import os
 from pathlib import Path
 
@@ -309,3 +310,16 @@ def test_a_signal_ends_a_command_with_one_line_and_its_previous_output(with_mate
         assert set(before) <= set(after)
     else:
         assert after == before
+
+
+def test_demo_records_both_leakage_measures_of_capture_and_truth(mi, tmp_path, capsys):
+    """The demo's record and its one-line result carry the correlation and the amplitude of the baked light
+    (:func:`~tilegen_mi.capture.target.leakage_measures`) for the capture and for the truth it was made from."""
+    out = tmp_path / "demo"
+    assert main(["demo", "--steps", "1", "--size", "32", "--renderer", "builtin", "--threads", "1",
+                 "--out", str(out)]) == 0
+    demo = json.loads((out / "run.json").read_text())["demo"]
+    for who in ("capture", "truth"):
+        assert -1.0 <= demo[f"leakage_{who}"] <= 1.0 and math.isfinite(demo[f"leakage_amplitude_{who}"]), demo
+    line = next(t for t in capsys.readouterr().out.splitlines() if t.startswith("demo: done"))
+    assert f"{demo['leakage_amplitude_capture']:+.3f}" in line and "amplitude" in line, line

@@ -48,7 +48,7 @@ def run(args) -> int:
     import torch
 
     from .capture.pipeline import CaptureJob, preflight, run_capture
-    from .capture.target import highlight_leakage, photo_like_target
+    from .capture.target import leakage_measures, photo_like_target
     from .checks import check_threads
     from .features import get_extractor, style_distance
     from .maps.color import tonemap
@@ -75,8 +75,8 @@ def run(args) -> int:
                             "style_distance_capture_vs_truth": float(style_distance(cap_img, gt_img, ex)),
                             "style_distance_photo_vs_truth": float(style_distance(tgt.photo, gt_img, ex)),
                             "mean_colour_error": float((cap_img.mean((2, 3)) - gt_img.mean((2, 3))).abs().mean()),
-                            "leakage_capture": highlight_leakage(res.material.albedo[..., :args.size, :args.size]),
-                            "leakage_truth": highlight_leakage(tgt.material.albedo)})
+                            **{f"{k}_capture": v for k, v in leakage_measures(res.material.albedo, args.size).items()},
+                            **{f"{k}_truth": v for k, v in leakage_measures(tgt.material.albedo, args.size).items()}})
         return {"extra": {"demo": summary}, "extra_materials": {"ground_truth": tgt.material},
                 "extra_images": {"truth_render.png": gt_img}}
 
@@ -93,6 +93,7 @@ def run(args) -> int:
     print(f"demo: done in {res.timings['total']:.0f} s ({res.timings['per_step']:.2f} s/step). Style distance "
           f"of the capture's render to the truth's render {d['style_distance_capture_vs_truth']:.4g} (the noisy "
           f"photo itself: {d['style_distance_photo_vs_truth']:.4g}); mean colour error {d['mean_colour_error']:.3f}; "
-          f"highlight leakage {d['leakage_capture']:+.2f} (truth {d['leakage_truth']:+.2f}).")
+          f"highlight leakage {d['leakage_capture']:+.2f} (truth {d['leakage_truth']:+.2f}), its amplitude "
+          f"{d['leakage_amplitude_capture']:+.3f} (truth {d['leakage_amplitude_truth']:+.3f}).")
     print(f"open {out / 'report.html'}")
     return 0
