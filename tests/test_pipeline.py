@@ -321,5 +321,6 @@ def test_demo_records_both_leakage_measures_of_capture_and_truth(mi, tmp_path, c
     demo = json.loads((out / "run.json").read_text())["demo"]
     for who in ("capture", "truth"):
         assert -1.0 <= demo[f"leakage_{who}"] <= 1.0 and math.isfinite(demo[f"leakage_amplitude_{who}"]), demo
+    assert "leakage_placement_truth" not in demo  # the truth is not periodic
     line = next(t for t in capsys.readouterr().out.splitlines() if t.startswith("demo: done"))
     assert f"{demo['leakage_amplitude_capture']:+.3f}" in line and "amplitude" in line, line

@@ -64,6 +64,8 @@ def run(args) -> int:
     def report(res) -> dict:
         """The demo's own record: the capture against the ground truth it was made from."""
         ex = get_extractor(opts.extractor)
+        truth = leakage_measures(tgt.material.albedo, args.size)
+        truth.pop("leakage_placement", None)  # the truth is not periodic: its circular shifts are not placements
         with torch.no_grad():
             from .render import get_renderer
 
@@ -76,7 +78,7 @@ def run(args) -> int:
                             "style_distance_photo_vs_truth": float(style_distance(tgt.photo, gt_img, ex)),
                             "mean_colour_error": float((cap_img.mean((2, 3)) - gt_img.mean((2, 3))).abs().mean()),
                             **{f"{k}_capture": v for k, v in leakage_measures(res.material.albedo, args.size).items()},
-                            **{f"{k}_truth": v for k, v in leakage_measures(tgt.material.albedo, args.size).items()}})
+                            **{f"{k}_truth": v for k, v in truth.items()}})
         return {"extra": {"demo": summary}, "extra_materials": {"ground_truth": tgt.material},
                 "extra_images": {"truth_render.png": gt_img}}
 
