@@ -91,6 +91,22 @@ def test_leakage_amplitude_is_the_size_of_the_baked_light():
     assert highlight_leakage(faint, f) > 0.9 and abs(leakage_amplitude(faint, f)) < 2e-4
 
 
+def test_leakage_measures_give_the_placement_average_only_for_a_periodic_material_of_the_photos_size():
+    """``leakage_measures`` rounds the correlation and amplitude of the photo's window and adds the placement
+    average only where the material is periodic and exactly the photo's size (its shifts are its placements)."""
+    from tilegen_mi.capture.target import leakage_amplitude, leakage_measures, placement_leakage
+
+    g = torch.Generator().manual_seed(3)
+    albedo = 0.2 + 0.5 * torch.rand(1, 3, 64, 64, generator=g)
+    m = leakage_measures(albedo, 64)
+    assert m["leakage"] == round(highlight_leakage(albedo), 4)
+    assert m["leakage_amplitude"] == round(leakage_amplitude(albedo), 4)
+    assert m["leakage_placement"] == round(placement_leakage(albedo), 4)
+    assert set(leakage_measures(albedo, 64, periodic=False)) == {"leakage", "leakage_amplitude"}
+    larger = leakage_measures(albedo.repeat(1, 1, 2, 2), 64)
+    assert "leakage_placement" not in larger and larger["leakage"] == m["leakage"]
+
+
 def test_placement_leakage_ignores_where_a_periodic_albedo_sits():
     """The placement-averaged leakage is the same for every shift of the albedo on its grid, never below
     the smallest and never above the largest leakage of the shifts, and small for fine-grained albedo."""

@@ -64,8 +64,7 @@ def run(args) -> int:
     def report(res) -> dict:
         """The demo's own record: the capture against the ground truth it was made from."""
         ex = get_extractor(opts.extractor)
-        truth = leakage_measures(tgt.material.albedo, args.size)
-        truth.pop("leakage_placement", None)  # the truth is not periodic: its circular shifts are not placements
+        truth = leakage_measures(tgt.material.albedo, args.size, periodic=False)  # the photo-like truth is not tileable
         with torch.no_grad():
             from .render import get_renderer
 

@@ -5,8 +5,8 @@
   workers, and one record per capture: ``name``, ``class``, ``photo``, ``status`` (``pending``, ``running``,
   ``done``, ``skipped``, ``failed``, ``interrupted``), ``attempts``, ``seconds``, ``style_distance``,
   ``leakage`` (flash-highlight leakage of the albedo: its correlation with the flash falloff, near 0 is good),
-  ``leakage_amplitude`` (how much brighter the albedo is under the flash, relative to its mean), ``seam_ratio`` (worst map; about 1 =
-  tileable), ``error`` (one line), ``worker``, ``fingerprint``, ``report``.
+  ``leakage_amplitude`` (how much brighter the albedo is under the flash, relative to its mean),
+  ``seam_ratio`` (worst map; about 1 = tileable), ``error`` (one line), ``worker``, ``fingerprint``, ``report``.
 * ``index.html``: the contact sheet of all captures, the photo as used beside the re-render and the 2x2 tiled
   render, with the numbers, sortable by any column (click a header; sorted by style distance first), each row
   linking to the capture's ``report.html``.
@@ -106,7 +106,8 @@ def write_index(folder, summary: dict) -> Path:
 
     folder = Path(folder)
     heads = [("capture", 0), ("class", 0), ("status", 0)] + [(label, None) for _, label in _IMAGES] + [
-        ("style distance", 1), ("leakage", 1), ("leakage amplitude", 1), ("seam ratio", 1), ("time (s)", 1), ("attempts", 1), ("error", 0)]
+        ("style distance", 1), ("leakage", 1), ("leakage amplitude", 1), ("seam ratio", 1), ("time (s)", 1),
+        ("attempts", 1), ("error", 0)]
     th = "".join(f'<th class="s" data-num="{n}">{html.escape(h)}</th>' if n is not None else
                  f"<th>{html.escape(h)}</th>" for h, n in heads)
     rows = []

@@ -242,14 +242,14 @@ def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None,
     return sum(vals) / len(vals)
 
 
-def leakage_measures(albedo: torch.Tensor, size: int) -> dict:
+def leakage_measures(albedo: torch.Tensor, size: int, periodic: bool = True) -> dict:
     """The leakage numbers of a capture from its (1, 3, H, W) linear albedo and the photo's side ``size``:
     ``leakage`` (:func:`highlight_leakage`) and ``leakage_amplitude`` (:func:`leakage_amplitude`) over the
-    photo's window, rounded to 4 decimals, and, for a material of exactly the photo's extent (its placements
-    are its shifts), ``leakage_placement`` (:func:`placement_leakage`)."""
+    photo's window, rounded to 4 decimals, and, for a ``periodic`` material of exactly the photo's extent (its
+    placements are its circular shifts), ``leakage_placement`` (:func:`placement_leakage`)."""
     seen = albedo[..., :size, :size]
     out = {"leakage": round(highlight_leakage(seen), 4), "leakage_amplitude": round(leakage_amplitude(seen), 4)}
-    if tuple(albedo.shape[-2:]) == (size, size):
+    if periodic and tuple(albedo.shape[-2:]) == (size, size):
         out["leakage_placement"] = round(placement_leakage(albedo), 4)
     return out
 
