@@ -34,8 +34,9 @@ def committed_state_path(material_class: str) -> Path:
 def export_state(run_dir: Path, path: Path | None = None) -> Path:
     """Write a run's latest checkpoint in compact form: weights and buffers of G, G_ema and D as float16,
     both Adam states as bfloat16 (float16 would flush small second moments to zero), the RNG and the
-    metadata unchanged. About a quarter of the full checkpoint; resuming from it continues the run (not
-    bit-exactly: the weights are rounded once)."""
+    metadata unchanged except ``options.from_state`` (the state the run began from), which keeps only its file
+    name: the file is committed, the folder it was read from is one machine's. About a quarter of the full
+    checkpoint; resuming from it continues the run (not bit-exactly: the weights are rounded once)."""
     run_dir = Path(run_dir)
     t, meta = load_tensors(run_dir / "checkpoint.safetensors")
     bad = non_finite(t)
@@ -49,7 +50,10 @@ def export_state(run_dir: Path, path: Path | None = None) -> Path:
             out[k] = v
     path = Path(path) if path else committed_state_path(meta["material_class"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_tensors(path, out, dict(meta, format=STATE_FORMAT, full_format=meta.get("format")))
+    meta = dict(meta, format=STATE_FORMAT, full_format=meta.get("format"))
+    if isinstance(meta.get("options"), dict) and meta["options"].get("from_state"):
+        meta["options"] = dict(meta["options"], from_state=Path(meta["options"]["from_state"]).name)
+    save_tensors(path, out, meta)
     return path
 
 
