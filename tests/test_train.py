@@ -365,8 +365,11 @@ def test_compact_state_round_trip_continues_the_run(tmp_path):
     last = T.train(o2, new, resume=True, max_iters=6, quiet=True)
     assert last["iteration"] == 6
     assert json.loads((new / "options.json").read_text())["from_state"] == str(path)
+    # files that are committed or shared name the state by its file name only, not one machine's folder
     _, meta2 = load_state_file(export_state(new, tmp_path / "again.safetensors"))
-    assert meta2["options"]["from_state"] == "state.safetensors"  # the name only: no machine's folder
+    assert meta2["options"]["from_state"] == "state.safetensors"
+    assert load_tensors(new / "checkpoint.safetensors")[1]["options"]["from_state"] == "state.safetensors"
+    assert json.loads((new / "G_ema.json").read_text())["training"]["from_state"] == "state.safetensors"
 
 
 def test_resume_without_a_run_uses_the_named_state(tmp_path):

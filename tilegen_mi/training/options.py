@@ -22,8 +22,16 @@ from ..errors import InputError, InputFileNotFound
 from ..system.cpu import PRECISIONS, check_precision  # arithmetic of a training step (re-exported)
 
 
-__all__ = ["PRECISIONS", "TrainingOptions", "RESUME_OVERRIDABLE", "RESUME_RECIPE", "OPTION_NAMES", "COMMAND_LINE", "default",
+__all__ = ["PRECISIONS", "TrainingOptions", "portable_options", "RESUME_OVERRIDABLE", "RESUME_RECIPE", "OPTION_NAMES", "COMMAND_LINE", "default",
            "resolve_options", "load_options"]
+
+
+def portable_options(d: dict) -> dict:
+    """An options dict with ``from_state`` (the compact state a run began from) cut to its file name: the
+    file is committed, the folder one machine read it from says nothing on another."""
+    if d.get("from_state"):
+        d = dict(d, from_state=Path(d["from_state"]).name)
+    return d
 
 
 @dataclass
@@ -143,14 +151,15 @@ class TrainingOptions:
         return notices
 
     # -- options.json ---------------------------------------------------------------------------
-    def to_json(self) -> dict:
+    def to_json(self, portable: bool = False) -> dict:
         """The ``options.json`` dict: every option in field order (``recipe_changes`` only when non-empty),
-        then the unknown keys it was read with."""
+        then the unknown keys it was read with; ``portable``: as :func:`portable_options` makes it, for the
+        metadata of files that are committed or shared (checkpoints, generator files, compact states)."""
         d = {name: getattr(self, name) for name in OPTION_NAMES}
         if not d["recipe_changes"]:
             del d["recipe_changes"]
         d.update(self.extra)
-        return d
+        return portable_options(d) if portable else d
 
     @classmethod
     def from_json(cls, d: dict, source: str = "options.json") -> "TrainingOptions":

@@ -12,6 +12,7 @@ import torch
 
 from ..errors import InputError, TrainingDiverged
 from ..nets.checkpoint import load_tensors, save_tensors
+from .options import portable_options
 
 __all__ = ["STATE_FORMAT", "non_finite", "committed_state_path", "export_state", "load_state_file"]
 
@@ -34,9 +35,8 @@ def committed_state_path(material_class: str) -> Path:
 def export_state(run_dir: Path, path: Path | None = None) -> Path:
     """Write a run's latest checkpoint in compact form: weights and buffers of G, G_ema and D as float16,
     both Adam states as bfloat16 (float16 would flush small second moments to zero), the RNG and the
-    metadata unchanged except ``options.from_state`` (the state the run began from), which keeps only its file
-    name: the file is committed, the folder it was read from is one machine's. About a quarter of the full
-    checkpoint; resuming from it continues the run (not bit-exactly: the weights are rounded once)."""
+    metadata unchanged (its options :func:`~tilegen_mi.training.options.portable_options`). About a quarter of
+    the full checkpoint; resuming from it continues the run (not bit-exactly: the weights are rounded once)."""
     run_dir = Path(run_dir)
     t, meta = load_tensors(run_dir / "checkpoint.safetensors")
     bad = non_finite(t)
@@ -51,8 +51,8 @@ def export_state(run_dir: Path, path: Path | None = None) -> Path:
     path = Path(path) if path else committed_state_path(meta["material_class"])
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(meta, format=STATE_FORMAT, full_format=meta.get("format"))
-    if isinstance(meta.get("options"), dict) and meta["options"].get("from_state"):
-        meta["options"] = dict(meta["options"], from_state=Path(meta["options"]["from_state"]).name)
+    if isinstance(meta.get("options"), dict):  # checkpoints written before their options were portable
+        meta["options"] = portable_options(meta["options"])
     save_tensors(path, out, meta)
     return path
 

@@ -234,7 +234,7 @@ class Trainer:
         t.update(td)
         t.update(tr)
         meta = {"format": CHECKPOINT_FORMAT, "iteration": self.it, "nimg": self.nimg,
-                "kimg": self.nimg / 1000, "options": self.opts.to_json(), "G_config": self.G.cfg.to_dict(),
+                "kimg": self.nimg / 1000, "options": self.opts.to_json(portable=True), "G_config": self.G.cfg.to_dict(),
                 "D_config": self.D.cfg.to_dict(), "optG": mg, "optD": md, "rng": mr,
                 "material_class": self.opts.material_class, "precision_used": self.precision.to_json(),
                 "bank_replaced": self.bank.replaced, "bank_refresh_credit": self.refresh_credit}
@@ -262,7 +262,7 @@ class Trainer:
                     keep_copy(src, out / f"checkpoint_prev{suffix}")
         save_tensors(ck, t, meta)
         save_generator(out / "G_ema.safetensors", self.G_ema,
-                       {"kimg": self.nimg / 1000, "iteration": self.it, "training": self.opts.to_json(),
+                       {"kimg": self.nimg / 1000, "iteration": self.it, "training": self.opts.to_json(portable=True),
                         "w_avg_tracked": True})
 
     def load(self, out: Path):
