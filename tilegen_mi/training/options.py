@@ -20,18 +20,11 @@ from typing import Optional
 from ..classes import get_class
 from ..errors import InputError, InputFileNotFound
 from ..system.cpu import PRECISIONS, check_precision  # arithmetic of a training step (re-exported)
+from .state import portable_options
 
 
-__all__ = ["PRECISIONS", "TrainingOptions", "portable_options", "RESUME_OVERRIDABLE", "RESUME_RECIPE", "OPTION_NAMES", "COMMAND_LINE", "default",
+__all__ = ["PRECISIONS", "TrainingOptions", "RESUME_OVERRIDABLE", "RESUME_RECIPE", "OPTION_NAMES", "COMMAND_LINE", "default",
            "resolve_options", "load_options"]
-
-
-def portable_options(d: dict) -> dict:
-    """An options dict with ``from_state`` (the compact state a run began from) cut to its file name: the
-    file is committed, the folder one machine read it from says nothing on another."""
-    if d.get("from_state"):
-        d = dict(d, from_state=Path(d["from_state"]).name)
-    return d
 
 
 @dataclass
@@ -153,8 +146,9 @@ class TrainingOptions:
     # -- options.json ---------------------------------------------------------------------------
     def to_json(self, portable: bool = False) -> dict:
         """The ``options.json`` dict: every option in field order (``recipe_changes`` only when non-empty),
-        then the unknown keys it was read with; ``portable``: as :func:`portable_options` makes it, for the
-        metadata of files that are committed or shared (checkpoints, generator files, compact states)."""
+        then the unknown keys it was read with. ``portable``: as
+        :func:`~tilegen_mi.training.state.portable_options` makes it, for the metadata of files that are
+        committed or shared (checkpoints, generator files, compact states)."""
         d = {name: getattr(self, name) for name in OPTION_NAMES}
         if not d["recipe_changes"]:
             del d["recipe_changes"]

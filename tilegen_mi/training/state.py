@@ -12,9 +12,8 @@ import torch
 
 from ..errors import InputError, TrainingDiverged
 from ..nets.checkpoint import load_tensors, save_tensors
-from .options import portable_options
 
-__all__ = ["STATE_FORMAT", "non_finite", "committed_state_path", "export_state", "load_state_file"]
+__all__ = ["STATE_FORMAT", "portable_options", "non_finite", "committed_state_path", "export_state", "load_state_file"]
 
 
 def non_finite(tensors: dict) -> list:
@@ -26,6 +25,14 @@ def non_finite(tensors: dict) -> list:
 STATE_FORMAT = "tilegen_mi.train.compact.v1"
 
 
+def portable_options(d: dict) -> dict:
+    """An options dict with ``from_state`` (the compact state a run began from) cut to its file name: the
+    file is committed, the folder one machine read it from says nothing on another."""
+    if d.get("from_state"):
+        d = dict(d, from_state=Path(d["from_state"]).name)
+    return d
+
+
 def committed_state_path(material_class: str) -> Path:
     """Where the compact training state of a class lives in the source tree
     (``tilegen_mi/weights/resume/CLASS.safetensors``; not part of the installed package)."""
@@ -35,8 +42,8 @@ def committed_state_path(material_class: str) -> Path:
 def export_state(run_dir: Path, path: Path | None = None) -> Path:
     """Write a run's latest checkpoint in compact form: weights and buffers of G, G_ema and D as float16,
     both Adam states as bfloat16 (float16 would flush small second moments to zero), the RNG and the
-    metadata unchanged (its options :func:`~tilegen_mi.training.options.portable_options`). About a quarter of
-    the full checkpoint; resuming from it continues the run (not bit-exactly: the weights are rounded once)."""
+    metadata unchanged (its options :func:`portable_options`). About a quarter of the full checkpoint;
+    resuming from it continues the run (not bit-exactly: the weights are rounded once)."""
     run_dir = Path(run_dir)
     t, meta = load_tensors(run_dir / "checkpoint.safetensors")
     bad = non_finite(t)
