@@ -57,10 +57,9 @@ def export_state(run_dir: Path, path: Path | None = None) -> Path:
             out[k] = v
     path = Path(path) if path else committed_state_path(meta["material_class"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    meta = dict(meta, format=STATE_FORMAT, full_format=meta.get("format"))
-    if isinstance(meta.get("options"), dict):  # checkpoints written before their options were portable
-        meta["options"] = portable_options(meta["options"])
-    save_tensors(path, out, meta)
+    # portable again: a checkpoint written before its options were portable keeps a machine's folder
+    save_tensors(path, out, dict(meta, format=STATE_FORMAT, full_format=meta.get("format"),
+                                 options=portable_options(meta["options"])))
     return path
 
 
