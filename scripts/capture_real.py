@@ -20,7 +20,10 @@ repository) and is checked for:
   beside it, the same leakage averaged over the material's placements under the flash
   (:func:`~tilegen_mi.capture.target.placement_leakage`, ``leakage_placement``) and its size in the
   albedo's own units (:func:`~tilegen_mi.capture.target.leakage_amplitude`, ``leakage_amplitude``: how much
-  brighter the albedo is under the flash, relative to its mean); the last two are reported, not in the verdict;
+  brighter the albedo is under the flash, relative to its mean) and where the final placement's leakage falls
+  among those of the material's shifts (:func:`~tilegen_mi.capture.target.placement_leakage_z`, ``leakage_z``,
+  signed: its mean over photos is the systematic part of the leakage); the last three are reported, not in
+  the verdict;
 * conditional classes (the prior's gate): the pattern contrast of photo and re-render
   (:func:`~tilegen_mi.capture.validate.pattern_contrast`: mean luminance inside / outside the pattern, aligned
   by the circular shift of strongest correlation) and whether the re-render keeps it (same side of 1, within
@@ -175,6 +178,9 @@ def summarise(rows: list[dict], classes: list[str]) -> dict:
         amp = [abs(r["leakage_amplitude"]) for r in done if r.get("leakage_amplitude") is not None]
         if amp:
             summary[cls]["leakage_amplitude_abs_mean"] = sum(amp) / len(amp)
+        zs = [r["leakage_z"] for r in done if r.get("leakage_z") is not None]
+        if zs:
+            summary[cls]["leakage_z_mean"] = sum(zs) / len(zs)
     return summary
 
 
@@ -265,6 +271,10 @@ def compare_to_baseline(result: dict, baseline: dict) -> dict:
             out["leakage_amplitude_abs_mean_ratio"] = round(
                 mean([abs(r["leakage_amplitude"]) for r, _ in amp])
                 / max(mean([abs(b["leakage_amplitude"]) for _, b in amp]), 1e-12), 4)
+        zs = [(r, b) for r, b in pairs if "leakage_z" in r and "leakage_z" in b]
+        if zs:  # reported beside the verdict: signed, so side by side rather than as a ratio
+            out["leakage_z_mean"] = round(mean([r["leakage_z"] for r, _ in zs]), 3)
+            out["baseline_leakage_z_mean"] = round(mean([b["leakage_z"] for _, b in zs]), 3)
         if any("contrast_kept" in r for r, _ in pairs):
             out["contrast_kept_all"] = all(r.get("contrast_kept") for r, _ in pairs)
             out["baseline_contrast_kept"] = sum(1 for _, b in pairs if b.get("contrast_kept"))

@@ -94,7 +94,7 @@ def test_leakage_amplitude_is_the_size_of_the_baked_light():
 def test_leakage_measures_give_the_placement_average_only_for_a_periodic_material_of_the_photos_size():
     """``leakage_measures`` rounds the correlation and amplitude of the photo's window and adds the placement
     average only where the material is periodic and exactly the photo's size (its shifts are its placements)."""
-    from tilegen_mi.capture.target import leakage_amplitude, leakage_measures, placement_leakage
+    from tilegen_mi.capture.target import leakage_amplitude, leakage_measures, placement_leakage, placement_leakage_z
 
     g = torch.Generator().manual_seed(3)
     albedo = 0.2 + 0.5 * torch.rand(1, 3, 64, 64, generator=g)
@@ -102,9 +102,10 @@ def test_leakage_measures_give_the_placement_average_only_for_a_periodic_materia
     assert m["leakage"] == round(highlight_leakage(albedo), 4)
     assert m["leakage_amplitude"] == round(leakage_amplitude(albedo), 4)
     assert m["leakage_placement"] == round(placement_leakage(albedo), 4)
+    assert m["leakage_z"] == round(placement_leakage_z(albedo), 2)
     assert set(leakage_measures(albedo, 64, periodic=False)) == {"leakage", "leakage_amplitude"}
     larger = leakage_measures(albedo.repeat(1, 1, 2, 2), 64)
-    assert "leakage_placement" not in larger and larger["leakage"] == m["leakage"]
+    assert "leakage_placement" not in larger and "leakage_z" not in larger and larger["leakage"] == m["leakage"]
 
 
 def test_placement_leakage_ignores_where_a_periodic_albedo_sits():
@@ -124,6 +125,31 @@ def test_placement_leakage_ignores_where_a_periodic_albedo_sits():
     assert placement_leakage(fine, f, step=16) < 0.5 * vals[0]
     with pytest.raises(ValueError, match="step"):
         placement_leakage(fine, f, step=0)
+
+
+def test_placement_leakage_z_puts_baked_light_in_the_tail_and_chance_in_the_middle():
+    """The falloff itself scores about 2.1 among its shifts, the ceiling of a bake; light baked into a structured
+    periodic albedo at its final placement scores toward it (positive when brightened toward the flash,
+    negative when darkened); the scores of all shifts of an unbaked albedo have mean 0; the score ignores the
+    albedo's scale; a uniform albedo scores 0."""
+    from tilegen_mi.capture.target import placement_leakage_z
+
+    f = flash_falloff(64)
+    fn = (f - f.min()) / (f.max() - f.min())
+    g = torch.Generator().manual_seed(4)
+    blobs = 0.3 + 0.4 * torch.nn.functional.interpolate(torch.rand(1, 3, 4, 4, generator=g), size=64, mode="bicubic",
+                                                        align_corners=False).clamp(0, 1)
+    ceiling = placement_leakage_z(f.expand(1, 3, 64, 64), f, step=8)
+    assert ceiling == pytest.approx(2.11, abs=0.02)
+    assert ceiling > placement_leakage_z(blobs * (1 + fn), f, step=8) > 1.5
+    assert -ceiling < placement_leakage_z(blobs * (1 - 0.4 * fn), f, step=8) < -1.5
+    scores = [placement_leakage_z(torch.roll(blobs, (dy, dx), (2, 3)), f, step=16)
+              for dy in range(0, 64, 16) for dx in range(0, 64, 16)]
+    assert abs(sum(scores) / len(scores)) < 1e-6 and max(scores) > 0.5 > -0.5 > min(scores)
+    assert placement_leakage_z(5.0 * blobs, f, step=16) == pytest.approx(scores[0], abs=1e-6)
+    assert placement_leakage_z(torch.full((1, 3, 64, 64), 0.4), f) == 0.0
+    with pytest.raises(ValueError, match="step"):
+        placement_leakage_z(blobs, f, step=0)
 
 
 def test_short_gan_capture_lowers_loss_mitsuba(mi, tile_G, tile_target):
@@ -746,6 +772,15 @@ def test_capture_real_compares_with_a_baseline(tmp_path, capsys):
     assert s["leakage_placement_mean_ratio"] == pytest.approx(2.0) and not s["within_10pct"]
     full = [{**r, "seam_ratio": {"x": 1.0}, "boundary_band": 0.0} for r in res["rows"]]
     assert cr.summarise(full, ["stone"])["stone"]["leakage_placement_mean"] == pytest.approx(0.04)
+    # the placement score is signed: its means are reported side by side, beside the verdict
+    assert "leakage_z_mean" not in s
+    for r, v in zip(base["rows"][:2] + res["rows"][:2], (0.5, -0.3, -1.0, -0.6)):
+        r["leakage_z"] = v
+    s = cr.compare_to_baseline(res, base)["summary"]["stone"]["vs_baseline"]
+    assert s["leakage_z_mean"] == pytest.approx(-0.8) and s["baseline_leakage_z_mean"] == pytest.approx(0.1)
+    assert not s["within_10pct"]  # unchanged by the score
+    full = [{**r, "seam_ratio": {"x": 1.0}, "boundary_band": 0.0} for r in res["rows"]]
+    assert cr.summarise(full, ["stone"])["stone"]["leakage_z_mean"] == pytest.approx(-0.8)
 
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")

@@ -217,7 +217,29 @@ def leakage_amplitude(albedo: torch.Tensor, falloff: torch.Tensor | None = None)
     return float(slope / mean.clamp_min(1e-12))
 
 
-def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None, step: int = 32) -> float:
+SHIFT_STEP = 32  # pixels between the circular shifts of the placement measures
+
+
+def _shift_leakages(albedo: torch.Tensor, falloff: torch.Tensor | None, step: int) -> list[float]:
+    """Signed :func:`highlight_leakage` of a periodic (1, 3, H, W) albedo at its circular shifts every ``step``
+    pixels in both directions; the unshifted placement first."""
+    if step < 1:
+        raise ValueError(f"step must be >= 1, got {step}")
+    h, w = albedo.shape[-2:]
+    if falloff is None:
+        falloff = flash_falloff(h)
+    return [highlight_leakage(torch.roll(albedo, (dy, dx), (2, 3)), falloff)
+            for dy in range(0, h, step) for dx in range(0, w, step)]
+
+
+def _z(vals: list[float]) -> float:
+    """Standard score of ``vals[0]`` among all of ``vals``; 0 where they do not vary."""
+    v = torch.tensor(vals, dtype=torch.float64)
+    sd = float(v.std(unbiased=False))
+    return float((v[0] - v.mean()) / sd) if sd > 1e-12 else 0.0
+
+
+def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None, step: int = SHIFT_STEP) -> float:
     """Mean |:func:`highlight_leakage`| of a periodic albedo over its circular shifts (every ``step`` pixels in
     both directions): the leakage with the material's placement under the flash averaged out.
 
@@ -232,27 +254,43 @@ def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None,
         falloff: (1, 1, H, W) falloff image (default :func:`flash_falloff`).
         step: shift spacing in pixels (>= 1).
     """
-    if step < 1:
-        raise ValueError(f"step must be >= 1, got {step}")
-    h, w = albedo.shape[-2:]
-    if falloff is None:
-        falloff = flash_falloff(h)
-    vals = [abs(highlight_leakage(torch.roll(albedo, (dy, dx), (2, 3)), falloff))
-            for dy in range(0, h, step) for dx in range(0, w, step)]
-    return sum(vals) / len(vals)
+    vals = _shift_leakages(albedo, falloff, step)
+    return sum(abs(v) for v in vals) / len(vals)
+
+
+def placement_leakage_z(albedo: torch.Tensor, falloff: torch.Tensor | None = None, step: int = SHIFT_STEP) -> float:
+    """Standard score of the leakage at the final placement among the leakages of the albedo's circular shifts
+    (every ``step`` pixels): (leakage − their mean) / their standard deviation, signed; 0 for a uniform albedo.
+
+    The shifts keep the albedo's own structure and move it under the flash, so they are the leakages its
+    structure gives by chance. A score near 0 means the final placement is an ordinary one; light baked into
+    the albedo moves it toward the score of the falloff itself among its own shifts, about +2.1 (a uniform
+    albedo lit by the flash; −2.1 when it darkens toward the flash), the most a bake can reach. Unlike :func:`highlight_leakage`, whose chance level grows with the albedo's large-scale
+    contrast, the score is in units of that chance level, so albedos of more and less structure compare; its
+    mean over many photos is the systematic part. Invariant to the albedo's scale.
+
+    Args:
+        albedo: (1, 3, H, W) linear albedo of a periodic material.
+        falloff: (1, 1, H, W) falloff image (default :func:`flash_falloff`).
+        step: shift spacing in pixels (>= 1).
+    """
+    return _z(_shift_leakages(albedo, falloff, step))
 
 
 def leakage_measures(albedo: torch.Tensor, size: int, periodic: bool = True) -> dict:
     """The leakage numbers of a capture from its (1, 3, H, W) linear albedo and the photo's side ``size``:
     ``leakage`` (:func:`highlight_leakage`) and ``leakage_amplitude`` (:func:`leakage_amplitude`) over the
     photo's window, rounded to 4 decimals, and, for a ``periodic`` material of exactly the photo's extent (its
-    placements are its circular shifts), ``leakage_placement`` (:func:`placement_leakage`)."""
+    placements are its circular shifts), ``leakage_placement`` (:func:`placement_leakage`) and ``leakage_z``
+    (:func:`placement_leakage_z`, 2 decimals) from one pass over the shifts."""
     seen = albedo[..., :size, :size]
     out = {"leakage": round(highlight_leakage(seen), 4), "leakage_amplitude": round(leakage_amplitude(seen), 4)}
     if periodic and tuple(albedo.shape[-2:]) == (size, size):
-        out["leakage_placement"] = round(placement_leakage(albedo), 4)
+        vals = _shift_leakages(albedo, None, SHIFT_STEP)
+        out["leakage_placement"] = round(sum(abs(v) for v in vals) / len(vals), 4)
+        out["leakage_z"] = round(_z(vals), 2)
     return out
 
 
 __all__ = ["PhotoTarget", "photo_like_target", "flash_falloff", "highlight_leakage", "leakage_amplitude",
-           "placement_leakage", "leakage_measures"]
+           "placement_leakage", "placement_leakage_z", "leakage_measures"]
