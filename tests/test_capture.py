@@ -128,7 +128,7 @@ def test_placement_leakage_ignores_where_a_periodic_albedo_sits():
 
 
 def test_placement_leakage_z_puts_baked_light_in_the_tail_and_chance_in_the_middle():
-    """The falloff itself scores about 2.1 among its shifts, the ceiling of a bake; light baked into a structured
+    """A pure bake (the falloff itself) scores about 2.1 among its shifts; light baked into a structured
     periodic albedo at its final placement scores toward it (positive when brightened toward the flash,
     negative when darkened); the scores of all shifts of an unbaked albedo have mean 0; the score ignores the
     albedo's scale; a uniform albedo scores 0."""
@@ -139,10 +139,10 @@ def test_placement_leakage_z_puts_baked_light_in_the_tail_and_chance_in_the_midd
     g = torch.Generator().manual_seed(4)
     blobs = 0.3 + 0.4 * torch.nn.functional.interpolate(torch.rand(1, 3, 4, 4, generator=g), size=64, mode="bicubic",
                                                         align_corners=False).clamp(0, 1)
-    ceiling = placement_leakage_z(f.expand(1, 3, 64, 64), f, step=8)
-    assert ceiling == pytest.approx(2.11, abs=0.02)
-    assert ceiling > placement_leakage_z(blobs * (1 + fn), f, step=8) > 1.5
-    assert -ceiling < placement_leakage_z(blobs * (1 - 0.4 * fn), f, step=8) < -1.5
+    pure = placement_leakage_z(f.expand(1, 3, 64, 64), f, step=8)
+    assert pure == pytest.approx(2.11, abs=0.02)
+    assert pure > placement_leakage_z(blobs * (1 + fn), f, step=8) > 1.5
+    assert -pure < placement_leakage_z(blobs * (1 - 0.4 * fn), f, step=8) < -1.5
     scores = [placement_leakage_z(torch.roll(blobs, (dy, dx), (2, 3)), f, step=16)
               for dy in range(0, 64, 16) for dx in range(0, 64, 16)]
     assert abs(sum(scores) / len(scores)) < 1e-6 and max(scores) > 0.5 > -0.5 > min(scores)

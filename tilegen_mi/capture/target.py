@@ -232,6 +232,10 @@ def _shift_leakages(albedo: torch.Tensor, falloff: torch.Tensor | None, step: in
             for dy in range(0, h, step) for dx in range(0, w, step)]
 
 
+def _mean_abs(vals: list[float]) -> float:
+    return sum(abs(v) for v in vals) / len(vals)
+
+
 def _z(vals: list[float]) -> float:
     """Standard score of ``vals[0]`` among all of ``vals``; 0 where they do not vary."""
     v = torch.tensor(vals, dtype=torch.float64)
@@ -254,8 +258,7 @@ def placement_leakage(albedo: torch.Tensor, falloff: torch.Tensor | None = None,
         falloff: (1, 1, H, W) falloff image (default :func:`flash_falloff`).
         step: shift spacing in pixels (>= 1).
     """
-    vals = _shift_leakages(albedo, falloff, step)
-    return sum(abs(v) for v in vals) / len(vals)
+    return _mean_abs(_shift_leakages(albedo, falloff, step))
 
 
 def placement_leakage_z(albedo: torch.Tensor, falloff: torch.Tensor | None = None, step: int = SHIFT_STEP) -> float:
@@ -264,10 +267,11 @@ def placement_leakage_z(albedo: torch.Tensor, falloff: torch.Tensor | None = Non
 
     The shifts keep the albedo's own structure and move it under the flash, so they are the leakages its
     structure gives by chance. A score near 0 means the final placement is an ordinary one; light baked into
-    the albedo moves it toward the score of the falloff itself among its own shifts, about +2.1 (a uniform
-    albedo lit by the flash; −2.1 when it darkens toward the flash), the most a bake can reach. Unlike :func:`highlight_leakage`, whose chance level grows with the albedo's large-scale
-    contrast, the score is in units of that chance level, so albedos of more and less structure compare; its
-    mean over many photos is the systematic part. Invariant to the albedo's scale.
+    the albedo moves it toward the score of a pure bake, a uniform albedo lit by the flash, which is about
+    +2.1 among its shifts (−2.1 when it darkens toward the flash). Unlike :func:`highlight_leakage`, whose
+    chance level grows with the albedo's large-scale contrast, the score is in units of that chance level, so
+    albedos of more and less structure compare; its mean over many photos is the systematic part. Invariant
+    to the albedo's scale.
 
     Args:
         albedo: (1, 3, H, W) linear albedo of a periodic material.
@@ -287,7 +291,7 @@ def leakage_measures(albedo: torch.Tensor, size: int, periodic: bool = True) -> 
     out = {"leakage": round(highlight_leakage(seen), 4), "leakage_amplitude": round(leakage_amplitude(seen), 4)}
     if periodic and tuple(albedo.shape[-2:]) == (size, size):
         vals = _shift_leakages(albedo, None, SHIFT_STEP)
-        out["leakage_placement"] = round(sum(abs(v) for v in vals) / len(vals), 4)
+        out["leakage_placement"] = round(_mean_abs(vals), 4)
         out["leakage_z"] = round(_z(vals), 2)
     return out
 
