@@ -312,7 +312,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "capture_real")
     ap.add_argument("--sheets", type=Path, default=None, help="write small report sheets here (e.g. docs)")
     ap.add_argument("--sheet-count", type=int, default=1, help="sheets per class")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="CPU threads of torch and of Dr.Jit's renders per process (default 1: every capture "
+                         "bit-reproducible)")
     ap.add_argument("--baseline", type=Path, default=None,
                     help="an earlier --json output of this script to compare every capture with (the gate)")
     ap.add_argument("--contact", type=Path, default=None,
@@ -420,7 +422,7 @@ def main(argv=None) -> int:
                                    ("race_steps", args.race_steps),
                                    ("seed", args.seed)) if v is not None}
         opts = CaptureOptions(steps=args.steps, size=args.size, renderer=args.renderer, progress=False,
-                              refine=args.refine, **given)
+                              refine=args.refine, threads=args.threads, **given)
         t0 = time.perf_counter()
         row = {"class": cls, "photo": e["photo"], "pattern": pat}
         try:
@@ -479,7 +481,7 @@ def main(argv=None) -> int:
                            "init": args.init or {c: CLASS_INIT[c] for c in classes},
                            "init_candidates": d.init_candidates if args.init_candidates is None else args.init_candidates,
                            "race_steps": d.race_steps if args.race_steps is None else args.race_steps,
-                           "seed": d.seed if args.seed is None else args.seed,
+                           "seed": d.seed if args.seed is None else args.seed, "threads": args.threads,
                            "generators": {c: g.source["path"] for c, g in gens.items()}},
               "summary": summary, "skipped": skipped, "rows": rows}
     if args.lattice_roll:

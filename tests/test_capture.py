@@ -933,3 +933,29 @@ def test_capture_real_merges_the_parts_of_one_run(tmp_path, capsys):
         assert cr.main(["--merge", *map(str, bad)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and needle in err[0]
+
+
+def test_one_thread_capture_is_bit_reproducible():
+    """With threads=1 (torch, and Dr.Jit while it optimises) a Mitsuba capture repeated with the same seed gives
+    the same maps to the bit; its scene is parsed on the one-thread pool without deadlock, and the pool has its
+    own count again afterwards. In a fresh process with a time limit: the counts are process-wide, and a
+    deadlock would otherwise hang the suite."""
+    import subprocess
+    import sys
+
+    code = """
+import torch, tilegen_mi.capture as cap
+from tilegen_mi.system.backend import mitsuba
+dr = __import__("drjit") if mitsuba() else None
+own, seen = dr.thread_count(), set()
+g = torch.Generator().manual_seed(3)
+photo = torch.nn.functional.interpolate(torch.rand(1, 3, 8, 8, generator=g), size=128, mode="bilinear")
+runs = [cap.capture(photo, "stone", steps=4, size=128, renderer="mitsuba", spp=1, threads=1, seed=5, init="mean",
+                    progress=False, callback=lambda step, rec: seen.add(dr.thread_count())) for _ in range(2)]
+a, b = (r.material for r in runs)
+same = all(torch.equal(getattr(a, k), getattr(b, k)) for k in ("albedo", "height", "roughness"))
+print(same, runs[0].final["total"] == runs[1].final["total"], sorted(seen), dr.thread_count() == own)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "True True [1] True"

@@ -97,7 +97,9 @@ def add_option_arguments(p: argparse.ArgumentParser) -> None:
                    help="torchvision VGG19 state dict (.pth/.safetensors) for the style loss")
     p.add_argument("--no-shift", action="store_true", help="disable the random translations (every step)")
     p.add_argument("--no-tiled", action="store_true", help="skip the 2x2 tiled preview render")
-    p.add_argument("--threads", type=int, default=d.threads, help="torch CPU threads (2 on a 2-core machine)")
+    p.add_argument("--threads", type=int, default=d.threads,
+                   help="CPU threads of torch and Dr.Jit (default: all cores; 1 makes the capture bit-reproducible "
+                        "for a given --seed)")
     p.add_argument("--refine", type=int, default=d.refine, metavar="STEPS",
                    help=f"after the GAN stage, refine the maps per pixel for STEPS steps, coarse to fine, kept "
                         f"near the GAN maps (default {REFINE_MULTI:g} x --steps with several photos, 0 with one)")

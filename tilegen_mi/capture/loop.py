@@ -74,6 +74,7 @@ from ..features import get_extractor, style_distance_to
 from ..maps.color import tonemap
 from ..maps.material import Material
 from ..maps.resample import resize
+from ..system.threads import drjit_threads
 from ..nets import load_model
 from ..system.cpu import resolve_precision
 from ..tiling import boundary_band
@@ -182,6 +183,13 @@ def capture(photo: torch.Tensor, cls: str, pattern: Optional[torch.Tensor] = Non
     if isinstance(renderer, str):  # a renderer name is an option, not an object
         overrides["renderer"], renderer = renderer, None
     options = dataclasses.replace(options or CaptureOptions(), **overrides).validate()
+    with drjit_threads(options.threads):  # the renders' pool too (one thread: bit-reproducible)
+        return _capture(photo, cls, pattern, generator, options, renderer, callback, views, t_start)
+
+
+def _capture(photo, cls, pattern, generator, options: CaptureOptions, renderer, callback, views,
+             t_start: float) -> CaptureResult:
+    """:func:`capture` with validated ``options``, inside its Dr.Jit thread block."""
     target, pattern, m, events = check_inputs(photo, cls, pattern, options.method, options.size, options.scale)
     n = int(options.size)
 

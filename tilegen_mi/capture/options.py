@@ -100,7 +100,9 @@ class CaptureOptions:
             CPU has native bf16 and it is measured faster, see :func:`tilegen_mi.system.cpu.resolve_precision`),
             ``"bf16"`` (autocast; the final maps are float32) or ``"fp32"``. The result's options hold the
             precision actually used, ``CaptureResult.precision`` the choice and its reason.
-        threads: torch CPU threads for the capture (``None``: leave torch's setting).
+        threads: CPU threads of torch and Dr.Jit for the capture (``None``: leave both). With 1 a capture is
+            bit-reproducible: the same inputs, options and seed give the same maps
+            (:func:`~tilegen_mi.system.threads.set_threads`).
         camera_field: degree of the camera's smooth log-gain field (vignetting, flash falloff) estimated
             with the material; ``None``: 2 for one photo, 0 for several (each rectified photo's flash falloff is
             in its geometry, and one image-fixed field shared by all photos takes up what the material should

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from ..errors import InputError, InputFileNotFound, SceneError
+from ..system.threads import mitsuba_io
 from ..render.builtin import CAMERA_POS, FLASH_INTENSITY, PLANE_SIZE
 
 __all__ = ["View", "flash_view", "view_from_scene", "views_from_params", "load_capture_folder",
@@ -121,7 +122,8 @@ def view_from_scene(path: str | os.PathLike, name: Optional[str] = None, **scene
         raise InputFileNotFound(f"--scene {p}: no such scene file")
     mi = mitsuba()
     try:
-        scene = mi.load_file(str(p), **{k: str(v) for k, v in scene_params.items()})
+        with mitsuba_io():
+            scene = mi.load_file(str(p), **{k: str(v) for k, v in scene_params.items()})
     except Exception as e:
         raise SceneError(f"--scene {p}: cannot load the scene ({e}); check the XML and its includes") from e
     sensors = scene.sensors()

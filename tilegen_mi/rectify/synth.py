@@ -77,6 +77,7 @@ def render_marker_photo(material: Material, pose: PhonePose, marker_cm: float = 
     """
     from ..render import mitsuba as _registers  # noqa: F401  (lambert_ggx for every variant set)
     from ..system.backend import mitsuba
+    from ..system.threads import mitsuba_io
 
     mi = mitsuba()
     albedo, rough, metal, normal, half = _composite(material, layout, marker_cm, texels, half_extent_cm, paper,
@@ -88,21 +89,22 @@ def render_marker_photo(material: Material, pose: PhonePose, marker_cm: float = 
                 "filter_type": "nearest", "wrap_mode": "clamp", "to_uv": to_uv}
 
     w, h = (int(v) for v in size)
-    scene = mi.load_dict({
-        "type": "scene",
-        "integrator": {"type": "direct"},
-        "sensor": {"type": "perspective", "fov": float(fov_deg), "fov_axis": "diagonal", "near_clip": 0.1,
-                   "far_clip": 1000.0,
-                   "to_world": mi.ScalarTransform4f().look_at(origin=list(pose.camera), target=list(pose.target),
-                                                              up=list(pose.up)),
-                   "sampler": {"type": "stratified", "sample_count": int(spp), "seed": int(seed)},
-                   "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": "rgb",
-                            "rfilter": {"type": "box"}}},
-        "light": {"type": "point", "position": list(pose.camera),
-                  "intensity": {"type": "rgb", "value": [float(intensity)] * 3}},
-        "sheet": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale([half, half, 1.0]),
-                  "bsdf": {"type": "normalmap", "use_shadowing_function": False, "normalmap": tex(normal),
-                           "bsdf": {"type": "lambert_ggx", "albedo": tex(albedo), "roughness": tex(rough),
-                                    "metallic": tex(metal)}}},
-    })
+    with mitsuba_io():
+        scene = mi.load_dict({
+            "type": "scene",
+            "integrator": {"type": "direct"},
+            "sensor": {"type": "perspective", "fov": float(fov_deg), "fov_axis": "diagonal", "near_clip": 0.1,
+                       "far_clip": 1000.0,
+                       "to_world": mi.ScalarTransform4f().look_at(origin=list(pose.camera), target=list(pose.target),
+                                                                  up=list(pose.up)),
+                       "sampler": {"type": "stratified", "sample_count": int(spp), "seed": int(seed)},
+                       "film": {"type": "hdrfilm", "width": w, "height": h, "pixel_format": "rgb",
+                                "rfilter": {"type": "box"}}},
+            "light": {"type": "point", "position": list(pose.camera),
+                      "intensity": {"type": "rgb", "value": [float(intensity)] * 3}},
+            "sheet": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale([half, half, 1.0]),
+                      "bsdf": {"type": "normalmap", "use_shadowing_function": False, "normalmap": tex(normal),
+                               "bsdf": {"type": "lambert_ggx", "albedo": tex(albedo), "roughness": tex(rough),
+                                        "metallic": tex(metal)}}},
+        })
     return np.array(mi.render(scene, spp=int(spp)), dtype=np.float32)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..system.backend import mitsuba
+from ..system.threads import mitsuba_io
 from ..errors import InputFileNotFound, SceneError
 from ..atomic import atomic_path
 from ..paths import scenes_dir
@@ -224,7 +225,8 @@ def load_scene(path: str | os.PathLike, params: dict[str, str], mi=None):
     mi = mi or mitsuba()
     use_scene_search_path(mi)
     try:
-        return mi.load_file(str(path), **params)
+        with mitsuba_io():
+            return mi.load_file(str(path), **params)
     except Exception as e:  # Mitsuba raises RuntimeError with the parser's message
         raise SceneError(f"cannot load scene {path} with {params}: {str(e).strip().splitlines()[-1] if str(e).strip() else e}; "
                          f"{DOCS}") from e
@@ -279,7 +281,8 @@ def write_placeholder_textures(folder: str | os.PathLike) -> list[Path]:
     for name, a in arrays.items():
         path = folder / f"{name}.exr"
         with atomic_path(path) as tmp:
-            mi.Bitmap(a).write(str(tmp))  # synchronous write (async EXR writes can hang later reads)
+            with mitsuba_io():
+                mi.Bitmap(a).write(str(tmp))  # synchronous write (async EXR writes can hang later reads)
         out.append(path)
     return out
 
@@ -326,7 +329,8 @@ def sky_envmap_path(width: int = 256, height: int = 128) -> Path:
     if not path.is_file():
         mi = mitsuba()
         with atomic_path(path) as tmp:
-            mi.Bitmap(procedural_sky(width, height)).write(str(tmp))
+            with mitsuba_io():
+                mi.Bitmap(procedural_sky(width, height)).write(str(tmp))
     return path
 
 

@@ -12,6 +12,7 @@ import os
 import threading
 
 from .llvm import LLVMNotFoundError, ensure_llvm
+from .threads import apply_drjit_threads
 from ..errors import InputError
 
 _LOCK = threading.Lock()
@@ -68,6 +69,7 @@ def mitsuba(variant: str | None = None):
                 pass
         import mitsuba as mi
 
+        apply_drjit_threads()
         if mi.variant() != variant:
             if variant not in mi.variants():
                 raise InputError(f"Mitsuba variant {variant!r} is not available; have {mi.variants()}. "
