@@ -8,7 +8,9 @@ After every segment the EMA generator is kept as ``OUT/NAME.snapshots/cpu<second
 measured (``scripts/eval_generator.py --kid-only``, held-out procedural data at the capture scale of
 ``--eval-res``; the evaluation is not counted in the training budget). Configurations run one after another,
 never side by side; a configuration already in ``--out`` resumes where it stopped, so a killed pilot
-continues. Prints and writes ``OUT/pilot.json`` (every point of every curve) and ``OUT/pilot.png`` (KID
+continues. SIGTERM (or SIGINT) stops the pilot without losing training time: the running segment ends at once
+with a checkpoint, its snapshot is kept, evaluated and counted like any other, and the pilot exits (a pilot
+killed outright loses the CPU time of its unfinished segment from the curve). Prints and writes ``OUT/pilot.json`` (every point of every curve) and ``OUT/pilot.png`` (KID
 against CPU-hours).
 
 Usage::
@@ -21,6 +23,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -69,11 +72,26 @@ def tilegen() -> list[str]:
     return [sys.executable, "-m", "tilegen_mi"]
 
 
+#: Set by SIGTERM/SIGINT: the running segment is asked to stop (it checkpoints), no new one starts.
+_STOP = {"flag": False, "child": None}
+
+
+def _on_stop(signum, frame) -> None:
+    _STOP["flag"] = True
+    child = _STOP["child"]
+    if child is not None and child.poll() is None:
+        child.send_signal(signal.SIGTERM)  # `tilegen train` writes a checkpoint and exits
+
+
 def run_segment(cmd: list[str], log: Path) -> tuple[int, float]:
     """Run ``cmd`` (niced) and return (exit code, CPU seconds of the process tree)."""
     with open(log, "a") as f:
         p = subprocess.Popen(["nice", "-n", "10"] + cmd, stdout=f, stderr=subprocess.STDOUT)
+        _STOP["child"] = p
+        if _STOP["flag"]:  # the signal came while the process was being started
+            p.send_signal(signal.SIGTERM)
         _, status, usage = os.wait4(p.pid, 0)
+        _STOP["child"] = None
     return os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime
 
 
@@ -142,7 +160,7 @@ def pilot_config(name: str, args, out: Path) -> list[dict]:
     budget = args.budget * 60
     common = ["--threads", str(args.threads), "--precision", args.precision, "--minutes", str(args.segment),
               "--snap-min", str(args.segment), "--kimg", "100000"]
-    while cpu < budget:
+    while cpu < budget and not _STOP["flag"]:
         has_run = (run / "checkpoint.safetensors").is_file()
         cmd = tilegen() + ["train", args.cls, "--procedural", "--out", str(run)] + common
         if start == "state":
@@ -235,7 +253,11 @@ def main(argv=None) -> int:
         print(f"unknown configuration {unknown[0]!r}: choose from {', '.join(CONFIGS)}", file=sys.stderr)
         return 2
     curves = {}
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _on_stop)
     for name in names:
+        if _STOP["flag"]:
+            break
         curves[name] = pilot_config(name, args, out)
         (out / "pilot.json").write_text(json.dumps({"class": args.cls, "precision": args.precision,
                                                      "threads": args.threads, "budget_cpu_minutes": args.budget,

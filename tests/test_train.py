@@ -626,3 +626,42 @@ def test_period_correlation_tells_repeating_layouts():
     noise = torch.rand(4, 5, 128, 128, generator=g)
     assert abs(ev.period_correlation(noise, 32)) < 0.1
     assert 0.2 < ev.period_correlation(periodic + torch.rand(4, 5, 128, 128, generator=g), 32, cell=1) < 0.9
+
+
+def test_pilot_stop_signal_counts_the_running_segment(tmp_path):
+    """scripts/pilot_train.py on SIGTERM: the running segment is asked to stop (SIGTERM forwarded) and its CPU
+    time is returned, so the curve counts it; no further segment starts."""
+    import sys
+    import threading
+    import time
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import pilot_train
+
+    child = ("import signal, sys, time\n"
+             "signal.signal(signal.SIGTERM, lambda *a: sys.exit(0))\n"
+             "t = time.process_time()\n"
+             "while time.process_time() - t < 0.3: pass\n"
+             "print('busy', flush=True)\n"
+             "time.sleep(120)\n")
+    log = tmp_path / "train.log"
+    got = {}
+    runner = threading.Thread(target=lambda: got.update(r=pilot_train.run_segment([sys.executable, "-c", child], log)))
+    try:
+        runner.start()
+        for _ in range(200):  # until the child has burnt its CPU and sleeps
+            if log.is_file() and "busy" in log.read_text():
+                break
+            time.sleep(0.05)
+        t0 = time.perf_counter()
+        pilot_train._on_stop(15, None)
+        runner.join(30)
+        assert not runner.is_alive() and time.perf_counter() - t0 < 10
+        code, cpu = got["r"]
+        assert code == 0 and cpu >= 0.25
+        assert pilot_train._STOP["flag"] and pilot_train._STOP["child"] is None
+    finally:
+        if pilot_train._STOP["child"] is not None:  # not stopped: do not leave it behind
+            pilot_train._STOP["child"].kill()
+        pilot_train._STOP.update(flag=False, child=None)
