@@ -32,8 +32,9 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   procedural (two disjoint seed sets): the value a perfect generator would reach at this sample size.
 * ``kinds`` (classes whose procedural items have a kind: stone, metal): each sample's kind is that of its
   nearest reference item in the standardised features of both sets; the samples' shares per kind next to
-  the data's, their total variation, and the same for the floor set (:func:`kind_coverage`). A prior that
-  drops or over-draws a kind shows here even when its KID is low.
+  the data's, their total variation, and the same for the floor set (:func:`kind_coverage`); and per kind the
+  recall, the share of the kind's reference items that the samples reach (improved recall, k = 3), next to
+  the floor set's. A prior that drops or over-draws a kind shows here even when its KID is low.
 * ``repetition`` (unconditional; with ``--kid-only`` only under ``--repetition``): how much 4x-size samples
   repeat their training-size layout (:func:`period_correlation` of 8x8-block means at a shift of one training
   size: 0 none, 1 exact), next to held-out procedural items of that size; the learned constant is tiled, so
@@ -182,14 +183,21 @@ def heldout_items(cls: str, res: int, n: int, base: int = HELD_OUT, feature_scal
     return torch.cat(maps), (torch.cat(pats) if pats else None), kinds
 
 
-def kind_coverage(fg: torch.Tensor, fr: torch.Tensor, ff: torch.Tensor, ref_kinds: list, floor_kinds: list) -> dict:
+def kind_coverage(fg: torch.Tensor, fr: torch.Tensor, ff: torch.Tensor, ref_kinds: list, floor_kinds: list,
+                  k: int = 3) -> dict:
     """How often the samples fall into each procedural kind, next to the data's shares.
 
     Every sample is given the kind of its nearest reference item (Euclidean, standardised features). The
     same 1-NN rule applied to the floor set (whose true kinds are known) gives its accuracy and the total
     variation a perfect generator would reach with this rule (``total_variation_floor``);
     ``total_variation`` = ½ Σ |share of samples − share of data| over kinds (0 = every kind in proportion,
-    1 = only kinds the data never draws)."""
+    1 = only kinds the data never draws).
+
+    ``recall`` per kind: the share of that kind's reference items inside the samples' manifold, the union of
+    balls around every sample with the radius of its ``k``-th nearest other sample (the improved recall of
+    Kynkäänniemi et al. 2019, taken per kind): a kind the samples do not reach scores near 0 however the
+    nearest-item rule shares them out. ``recall_floor``: the same with the floor set in place of the samples,
+    what a generator drawing like the data reaches at this sample size."""
     names = sorted(set(ref_kinds))
     nn = lambda x: [ref_kinds[i] for i in torch.cdist(x, fr).argmin(1).tolist()]
     share = lambda ks: {k: round(ks.count(k) / len(ks), 4) for k in names}
@@ -197,7 +205,20 @@ def kind_coverage(fg: torch.Tensor, fr: torch.Tensor, ff: torch.Tensor, ref_kind
     tv = lambda ks: round(0.5 * sum(abs(share(ks)[k] - data[k]) for k in names), 4)
     return {"data": data, "samples": share(gen_k), "total_variation": tv(gen_k),
             "total_variation_floor": tv(floor_k),
-            "nn_accuracy_floor": round(sum(a == b for a, b in zip(floor_k, floor_kinds)) / len(floor_k), 4)}
+            "nn_accuracy_floor": round(sum(a == b for a, b in zip(floor_k, floor_kinds)) / len(floor_k), 4),
+            "recall": recall_per_kind(fg, fr, ref_kinds, k), "recall_floor": recall_per_kind(ff, fr, ref_kinds, k),
+            "recall_k": k}
+
+
+def recall_per_kind(fs: torch.Tensor, fr: torch.Tensor, ref_kinds: list, k: int = 3) -> dict:
+    """Per kind, the share of reference items ``fr`` (N, D) inside the manifold of ``fs`` (M, D): within the
+    distance from some item of ``fs`` to its ``k``-th nearest other item of ``fs`` (see :func:`kind_coverage`)."""
+    if fs.shape[0] <= k:
+        raise ValueError(f"recall needs more than k={k} samples, got {fs.shape[0]}")
+    radius = torch.cdist(fs, fs).kthvalue(k + 1, dim=1).values  # the 1st value is the item itself (0)
+    inside = (torch.cdist(fr, fs) <= radius[None]).any(1).tolist()
+    names = sorted(set(ref_kinds))
+    return {n: round(sum(i for i, kk in zip(inside, ref_kinds) if kk == n) / ref_kinds.count(n), 4) for n in names}
 
 
 def otsu(x: torch.Tensor, bins: int = 64) -> float:

@@ -136,6 +136,7 @@ def _point(name: str, args, out: Path, snap: Path, cpu: float, wall, kimg) -> di
     if "kinds" in k:  # classes with procedural kinds: which kinds the samples fall into
         point["kinds_samples"] = k["kinds"]["samples"]
         point["kinds_total_variation"] = k["kinds"]["total_variation"]
+        point["kinds_recall"] = k["kinds"].get("recall")
     if "error" in k:
         point["eval_error"] = k["error"]
     return point

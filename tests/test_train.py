@@ -574,6 +574,19 @@ def test_kind_coverage_counts_each_sample_as_its_nearest_data_kind():
     assert same["nn_accuracy_floor"] == 1 and same["total_variation_floor"] == 0.05
     one = ev.kind_coverage(draw(["b"] * 10), fr, ff, ref_k, floor_k)
     assert one["samples"] == {"a": 0, "b": 1, "c": 0} and one["total_variation"] == 0.7
+    # recall per kind: which kinds the samples reach, whatever the nearest-item shares say (2-D, dense clusters)
+    pts = lambda c, n: torch.tensor(c) + 0.3 * torch.randn(n, 2, generator=g)
+    ref2 = torch.cat([pts([0.0, 0.0], 80), pts([6.0, 0.0], 80)])
+    kinds2 = ["a"] * 80 + ["b"] * 80
+    both = ev.recall_per_kind(torch.cat([pts([0.0, 0.0], 80), pts([6.0, 0.0], 80)]), ref2, kinds2)
+    assert min(both.values()) > 0.8
+    # samples beside kind b's items (nearest kind b for the 1-NN rule) but off them: b unreached
+    off = torch.cat([pts([0.0, 0.0], 80), pts([4.0, 0.0], 80) * torch.tensor([1.0, 0.1])])
+    cov = ev.kind_coverage(off, ref2, ref2, kinds2, kinds2)
+    assert cov["samples"]["b"] == 0.5 and cov["recall"]["b"] < 0.1 < 0.8 < cov["recall"]["a"]
+    assert cov["recall_floor"] == {"a": 1.0, "b": 1.0} and cov["recall_k"] == 3  # the reference reaches itself
+    with pytest.raises(ValueError, match="more than k"):
+        ev.recall_per_kind(ref2[:3], ref2, kinds2)
     maps, pats, kinds = ev.heldout_items("stone", 32, 6)
     assert maps.shape == (6, 5, 32, 32) and pats is None and set(kinds) <= {
         "concrete", "granite", "sandstone", "slate", "marble", "plaster"}
