@@ -10,8 +10,8 @@ measured (``scripts/eval_generator.py --kid-only``, held-out procedural data at 
 never side by side; a configuration already in ``--out`` resumes where it stopped, so a killed pilot
 continues. SIGTERM (or SIGINT) stops the pilot without losing training time: the running segment ends at once
 with a checkpoint, its snapshot is kept, evaluated and counted like any other, and the pilot exits (a pilot
-killed outright loses the CPU time of its unfinished segment from the curve). Prints and writes ``OUT/pilot.json`` (every point of every curve) and ``OUT/pilot.png`` (KID
-against CPU-hours).
+killed outright loses the CPU time of its unfinished segment from the curve). Prints and writes
+``OUT/pilot.json`` (every point of every curve) and ``OUT/pilot.png`` (KID against CPU-hours).
 
 Usage::
 
