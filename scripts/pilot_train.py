@@ -51,6 +51,9 @@ CONFIGS = {
     # ... and with a 10-kimg half-life for the generator's moving average (4x the default 2.5 at batch 8): only
     # G_ema changes, the average over a longer stretch of training
     "cb2048_res128_nc_rf256_ema10": ("state", ["--bank-refresh", "256", "--ema-kimg", "10"]),
+    # ... continued with D's minibatch-stddev group over the whole batch of 8 instead of groups of 4: D sees the
+    # spread of twice as many samples at once, so a kind the generator no longer draws weighs more in it
+    "cb2048_res128_nc_rf256_ema10_mb8": ("state", ["--mbstd-group", "8"]),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
     # the recipe of the first model through the gate (tile, 68 kimg), started fresh for the next class
     "cb2048_res128_nc_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",

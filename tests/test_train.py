@@ -152,6 +152,36 @@ def test_resume_with_another_ema_half_life_changes_only_g_ema(tmp_path):
         resolve_options(argparse.Namespace(**{**vars(args), "ema_kimg": 0.0}))
 
 
+def test_resume_with_another_mbstd_group_changes_what_d_sees(tmp_path):
+    """--mbstd-group on resume is a recipe change: the state loads unchanged (the layer has no weights), the
+    discriminator then compares groups of the new size (its logits on one batch change), options.json records
+    the change, and a group that does not divide the batch is accepted with a notice."""
+    from tilegen_mi.training.options import COMMAND_LINE, resolve_options
+    from tilegen_mi.training.trainer import Trainer
+
+    opts = _opts("stone", batch=4)
+    _, out = _run(tmp_path, "run", opts, 2)
+    t, meta = load_tensors(out / "checkpoint.safetensors")
+    args = argparse.Namespace(material_class="stone", out=str(out), resume=True, data=None, procedural=True,
+                              from_state=None, **{k: None for k in COMMAND_LINE})
+    o = resolve_options(argparse.Namespace(**{**vars(args), "mbstd_group": 2}))
+    assert o.mbstd_group == 2 and o.recipe_changes == [{"options": {"mbstd_group": 2}}]
+    bank = _stand_in_bank(opts)
+    before, after = Trainer(opts.copy(), bank), Trainer(o.copy(), bank)
+    before.load_state(t, meta)
+    after.load_state(t, meta)
+    assert before.D.mbstd.group == 4 and after.D.mbstd.group == 2
+    x = bank.maps[:4].float() + 0.3 * torch.randn(4, *bank.maps.shape[1:], generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        assert not torch.allclose(before.D(x, None), after.D(x, None))
+    T.train(o, out, resume=True, max_iters=4, quiet=True)
+    d = json.loads((out / "options.json").read_text())
+    assert d["mbstd_group"] == 2 and d["recipe_changes"][0]["options"] == {"mbstd_group": 2}
+    assert any("uses groups of 3" in n for n in _opts("stone", batch=6, mbstd_group=4).validate())
+    with pytest.raises(ValueError, match="--mbstd-group must be a positive"):
+        resolve_options(argparse.Namespace(**{**vars(args), "mbstd_group": 0}))
+
+
 def test_refreshed_bank_is_a_function_of_its_replacement_count():
     """k replacements put item N + k of the stream into slot k mod N; restore() rebuilds any count from the
     initial bank, across wrap-arounds, and every refreshed item is new."""
@@ -663,10 +693,10 @@ def test_pilot_stop_signal_counts_the_running_segment(tmp_path):
     runner = threading.Thread(target=lambda: got.update(r=pilot_train.run_segment([sys.executable, "-c", child], log)))
     try:
         runner.start()
-        for _ in range(200):  # until the child has burnt its CPU and sleeps
-            if log.is_file() and "busy" in log.read_text():
-                break
+        deadline = time.perf_counter() + 120  # until the niced child has burnt its CPU and sleeps (slow when busy)
+        while not (log.is_file() and "busy" in log.read_text()) and time.perf_counter() < deadline:
             time.sleep(0.05)
+        assert "busy" in log.read_text()
         t0 = time.perf_counter()
         pilot_train._on_stop(15, None)
         runner.join(30)

@@ -56,6 +56,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ema-kimg", type=float,
                    help="half-life, in thousands of images, of the moving average G_ema of the generator (the model "
                         f"that is exported and sampled; training itself does not change; also on --resume) {_d('ema_kimg')}")
+    p.add_argument("--mbstd-group", type=int,
+                   help="group size of the discriminator's minibatch standard deviation: how many samples it "
+                        "compares at once to see their spread (it has no weights, so also on --resume) "
+                        f"{_d('mbstd_group')}")
     p.add_argument("--seed", type=int, help=f"random seed {_d('seed')}")
     p.add_argument("--snap-min", type=float, help=f"minutes between checkpoints/sample sheets {_d('snap_min')}")
     p.add_argument("--log-every", type=int, help=f"iterations between stats lines {_d('log_every')}")

@@ -60,6 +60,8 @@ class TrainingOptions:
     sample_count: int = 6            # rows of a sample sheet
     device: str = "auto"             # auto (CUDA when available, else CPU), cpu, cuda:0, ...
     mismatch_weight: float = 0.0     # conditional models: matching-aware D term (0 = off)
+    mbstd_group: int = 4             # D's minibatch-stddev group size (samples whose spread D sees together;
+    #                                  the batch is split into groups of this size)
     phase_align: bool = True         # conditional models: phase-aligned generator (L_shift identically 0)
     noise_per_channel: bool = False  # one noise strength per feature channel instead of one per layer; may
     #                                  be switched on when resuming (each layer's strength is copied to its channels)
@@ -114,7 +116,7 @@ class TrainingOptions:
             if value is None or not value > 0:
                 raise InputError(f"--{name.replace('_', '-')} must be a positive {kind}, got {value!r}")
 
-        for name in ("batch", "res", "cache_size", "log_every"):
+        for name in ("batch", "res", "cache_size", "log_every", "mbstd_group"):
             positive(name, getattr(self, name), "integer")
         for name in ("kimg", "lr", "snap_min", "ema_kimg"):
             positive(name, getattr(self, name))
@@ -138,6 +140,10 @@ class TrainingOptions:
         if self.material_class is not None:
             get_class(self.material_class)
         notices = []
+        if self.batch % self.mbstd_group:
+            g = next(g for g in range(min(self.mbstd_group, self.batch), 0, -1) if self.batch % g == 0)
+            notices.append(f"--mbstd-group {self.mbstd_group} does not divide --batch {self.batch}: the "
+                           f"discriminator uses groups of {g}")
         if self.minutes is not None and self.snap_min > self.minutes:
             notices.append(f"--snap-min {self.snap_min:g} is longer than the --minutes {self.minutes:g} run: "
                            f"checkpoints every {self.minutes / 4:g} min (a quarter of the run) instead")
@@ -176,10 +182,11 @@ RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "de
 #: an AMX CPU does not continue in emulated bf16 on an AVX2 one; ``minutes`` limits one invocation, so a
 #: state saved by a time-boxed run does not stop the next one after the same time)
 RESUME_MACHINE = ("precision", "minutes")
-# loss weights, the learning rate, the bank refresh rate and the EMA half-life may also be changed on resume, and
-# per-channel noise switched on; the run then follows the new recipe from that iteration on (recorded in
+# loss weights, the learning rate, the bank refresh rate, the EMA half-life and D's minibatch-stddev group size
+# (it has no weights) may also be changed on resume, and per-channel noise switched on; the run then follows the new recipe from that iteration on (recorded in
 # options.json under recipe_changes)
-RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel", "bank_refresh", "ema_kimg")
+RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel", "bank_refresh", "ema_kimg",
+                 "mbstd_group")
 
 
 def default(name: str):

@@ -53,7 +53,8 @@ def build_models(opts: TrainingOptions, height_scale: float):
         material_class=opts.material_class, height_scale=float(height_scale),
         phase_align=bool(opts.phase_align), noise_per_channel=bool(opts.noise_per_channel))
     dcfg = DiscriminatorConfig(res=opts.res, in_channels=opts.out_channels + int(opts.conditional),
-                               channel_base=opts.channel_base, channel_max=opts.channel_max)
+                               channel_base=opts.channel_base, channel_max=opts.channel_max,
+                               mbstd_group=opts.mbstd_group)
     return TileGenerator(gcfg), TileDiscriminator(dcfg)
 
 
