@@ -14,6 +14,11 @@ samples for the same patterns (``fake``), then on samples with one part replaced
   ``eval_generator --field-scale 0``): a positive ``recovered_zero_field`` means the discriminator holds what the
   field paints against the samples.
 
+``real_by_kind`` (classes whose procedural items come in kinds: metal, stone): per kind, the count and mean
+logit of the fresh items, and ``recovered`` as for the swaps: where that kind stands between the samples (0) and
+the data (1). A kind the generator has stopped drawing that its discriminator scores like the other kinds gets no
+push back from the adversarial loss.
+
 ``recovered_*`` is the share of the real-fake gap that the swap closes (1: the swapped sample scores like the
 data). ``bank``: the mean logit on ``--n-bank`` items of the state's own training bank (procedural runs: the items
 its slots hold after the state's bank replacements; default ``--n``), ``real_n_bank`` on as many fresh items, and
@@ -36,6 +41,8 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from tilegen_mi.data.dataset import item_seed
+from tilegen_mi.data.sampling import sample_dict
 from tilegen_mi.errors import InputError
 from tilegen_mi.nets.checkpoint import load_tensors
 from tilegen_mi.training.options import TrainingOptions
@@ -71,6 +78,12 @@ def _items(opts: TrainingOptions, index, desc: str, seed: int | None = None):
 
 def fresh_items(opts: TrainingOptions, n: int):
     return _items(opts, range(n), "fresh procedural items", FRESH_SEED)
+
+
+def fresh_kinds(opts: TrainingOptions, n: int) -> list:
+    """The procedural kind of each of the first ``n`` fresh items (None for classes without kinds). The kind
+    is the item seed's first draw, so it does not depend on the resolution: read at 16 px."""
+    return [sample_dict(opts.material_class, item_seed(FRESH_SEED, i), 16)["params"].get("kind") for i in range(n)]
 
 
 def bank_items(opts: TrainingOptions, meta: dict, n: int):
@@ -117,15 +130,28 @@ def tells(path: Path, n: int, batch: int = 32, n_bank: int | None = None) \
         generate = lambda: torch.cat([G(z, p, noise=nz) for z, p, nz in inputs])  # noqa: E731
         fake = generate()
 
+        def logits(m, p):
+            return torch.cat([D(m[i:i + batch], None if p is None else p[i:i + batch]).float().flatten()
+                              for i in range(0, m.shape[0], batch)])
+
         def mean_logit(m, p):
-            return float(torch.cat([D(m[i:i + batch], None if p is None else p[i:i + batch]).float().flatten()
-                                    for i in range(0, m.shape[0], batch)]).mean())
+            return float(logits(m, p).mean())
 
         def score(x):
             return mean_logit(x, pats)
 
-        rec = {"state": str(path), "kimg": round(float(meta["kimg"]), 3), "n": n, "real": round(score(real), 4),
+        real_logits = logits(real, pats)
+        rec = {"state": str(path), "kimg": round(float(meta["kimg"]), 3), "n": n, "real": round(float(real_logits.mean()), 4),
                "fake": round(score(fake), 4)}
+        kinds = fresh_kinds(opts, n)
+        if any(k is not None for k in kinds):
+            gap = rec["real"] - rec["fake"]
+            rec["real_by_kind"] = {}
+            for kind in sorted({k for k in kinds if k is not None}):
+                v = real_logits[torch.tensor([k == kind for k in kinds])]
+                m = float(v.mean())
+                rec["real_by_kind"][kind] = {"n": int(v.numel()), "mean_logit": round(m, 4),
+                                             "recovered": round((m - rec["fake"]) / gap, 3) if abs(gap) > 1e-6 else None}
         trained = bank_items(opts, meta, n_bank)
         if trained is not None:
             k = trained[0].shape[0]

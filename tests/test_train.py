@@ -542,8 +542,16 @@ def test_discriminator_tells_script_swaps_parts_of_the_samples(tmp_path, capsys)
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["n"] == 4 and (tmp_path / "f.png").is_file()
     assert dt.main([str(tmp_path / "missing.safetensors")]) == 2
     assert "swap_zero_field" not in rec  # a conditional model has no spatial latent field
+    assert "real_by_kind" not in rec  # tile items come in no kinds
     _, out = _run(tmp_path, "stone", _opts("stone"), 2)
-    assert "recovered_zero_field" in dt.tells(export_state(out, tmp_path / "stone.safetensors"), 4, batch=4)[0]
+    srec = dt.tells(export_state(out, tmp_path / "stone.safetensors"), 8, batch=4)[0]
+    assert "recovered_zero_field" in srec
+    # per kind: the counts add up, the kinds are those of the items at full size, the means pool to "real"
+    by = srec["real_by_kind"]
+    from tilegen_mi.data import sample_material
+    kinds = [sample_material("stone", dt.item_seed(dt.FRESH_SEED, i), 32)[0].meta["kind"] for i in range(8)]
+    assert {k: v["n"] for k, v in by.items()} == {k: kinds.count(k) for k in set(kinds)}
+    assert abs(sum(v["n"] * v["mean_logit"] for v in by.values()) / 8 - srec["real"]) < 1e-3
 
 
 def test_average_generators_script_means_every_float_tensor(tmp_path, capsys):
