@@ -16,8 +16,8 @@ samples for the same patterns (``fake``), then on samples with one part replaced
 
 ``real_by_kind`` (classes whose procedural items come in kinds: metal, stone): per kind, the count and mean
 logit of the fresh items, and ``recovered`` as for the swaps: where that kind stands between the samples (0) and
-the data (1). A kind the generator has stopped drawing that its discriminator scores like the other kinds gets no
-push back from the adversarial loss.
+all the data (1). A kind near 0 or below is one the discriminator scores like the samples: the adversarial loss
+does not ask the generator for more of it.
 
 ``recovered_*`` is the share of the real-fake gap that the swap closes (1: the swapped sample scores like the
 data). ``bank``: the mean logit on ``--n-bank`` items of the state's own training bank (procedural runs: the items

@@ -183,8 +183,8 @@ RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "de
 #: state saved by a time-boxed run does not stop the next one after the same time)
 RESUME_MACHINE = ("precision", "minutes")
 # loss weights, the learning rate, the bank refresh rate, the EMA half-life and D's minibatch-stddev group size
-# (it has no weights) may also be changed on resume, and per-channel noise switched on; the run then follows the new recipe from that iteration on (recorded in
-# options.json under recipe_changes)
+# (it has no weights) may also be changed on resume, and per-channel noise switched on; the run then follows the
+# new recipe from that iteration on (recorded in options.json under recipe_changes)
 RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel", "bank_refresh", "ema_kimg",
                  "mbstd_group")
 
