@@ -276,11 +276,17 @@ class MinibatchStd(nn.Module):
         super().__init__()
         self.group = group
 
+    @staticmethod
+    def group_size(group: int, batch: int) -> int:
+        """The group size used on a batch: the largest divisor of ``batch`` that is at most ``group``."""
+        g = min(group, batch)
+        while batch % g:
+            g -= 1
+        return g
+
     def forward(self, x):
         b, c, h, w = x.shape
-        g = min(self.group, b)
-        while b % g:
-            g -= 1
+        g = self.group_size(self.group, b)
         y = x.reshape(g, -1, c, h, w)
         y = (y - y.mean(dim=0)).square().mean(dim=0).add(1e-8).sqrt()  # (B/g, C, H, W)
         y = y.mean(dim=(1, 2, 3)).reshape(-1, 1, 1, 1).repeat(g, 1, h, w)

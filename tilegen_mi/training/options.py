@@ -19,6 +19,7 @@ from typing import Optional
 
 from ..classes import get_class
 from ..errors import InputError, InputFileNotFound
+from ..nets.ops import MinibatchStd
 from ..system.cpu import PRECISIONS, check_precision  # arithmetic of a training step (re-exported)
 from .state import portable_options
 
@@ -141,7 +142,7 @@ class TrainingOptions:
             get_class(self.material_class)
         notices = []
         if self.batch % self.mbstd_group:
-            g = next(g for g in range(min(self.mbstd_group, self.batch), 0, -1) if self.batch % g == 0)
+            g = MinibatchStd.group_size(self.mbstd_group, self.batch)
             notices.append(f"--mbstd-group {self.mbstd_group} does not divide --batch {self.batch}: the "
                            f"discriminator uses groups of {g}")
         if self.minutes is not None and self.snap_min > self.minutes:
