@@ -36,7 +36,7 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   recall, the share of the kind's reference items that the samples reach (improved recall, k = 3), next to
   the floor set's. A prior that drops or over-draws a kind shows here even when its KID is low.
 * ``repetition`` (unconditional; with ``--kid-only`` only under ``--repetition``): how much 4x-size samples
-  repeat their training-size layout (:func:`period_correlation` of 8x8-block means at a shift of one training
+  repeat their training-size layout (:func:`tilegen_mi.tiling.period_correlation` of 8x8-block means at a shift of one training
   size: 0 none, 1 exact), next to held-out procedural items of that size; the learned constant is tiled, so
   only the spatial latent field varies the layout.
 * ``leakage`` (unconditional; only under ``--leakage``): the placement-averaged highlight leakage
@@ -77,7 +77,7 @@ import torch.nn.functional as F
 from tilegen_mi.data import item_seed, sample_material
 from tilegen_mi.errors import InputError
 from tilegen_mi.maps.color import tonemap
-from tilegen_mi.tiling import block_seam_ratios
+from tilegen_mi.tiling import block_seam_ratios, period_correlation
 from tilegen_mi.nets import load_generator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -276,17 +276,6 @@ def kid(fx: torch.Tensor, fy: torch.Tensor) -> float:
     return float(sxx + syy - 2 * kxy.mean())
 
 
-def period_correlation(x: torch.Tensor, period: int, cell: int = 8) -> float:
-    """How much maps (B, C, H, W) repeat with ``period`` pixels: the maps averaged over ``cell`` x ``cell``
-    blocks (the layout, not the grain), each channel standardised, correlated with themselves shifted by
-    ``period`` along x and along y; the mean over channels, both axes and the batch. About 0 for a layout
-    that does not repeat, 1 for one that repeats exactly."""
-    y = F.avg_pool2d(x.float(), cell)
-    y = (y - y.mean((2, 3), keepdim=True)) / y.std(dim=(2, 3), keepdim=True, unbiased=False).clamp_min(1e-6)
-    k = period // cell
-    return float(torch.stack([(y * torch.roll(y, k, d)).mean((2, 3)) for d in (2, 3)]).mean())
-
-
 def layout_repetition(G, cls: str, res: int, fs: float, n: int = 16, seed: int = 0, factor: int = 4) -> dict:
     """Unconditional models: :func:`period_correlation` of ``factor * res`` square samples at a shift of the
     training size (the learned constant is tiled, so only the spatial latent field keeps their layout from
@@ -294,8 +283,8 @@ def layout_repetition(G, cls: str, res: int, fs: float, n: int = 16, seed: int =
     size, period = factor * res, G.cfg.res
     gen = torch.cat([gen_maps(G, seed * 100000 + 50000 + i, size=size)[0] for i in range(n)])
     data = heldout_items(cls, size, n, HELD_OUT, fs)[0]
-    return {"size": size, "period": period, "n": n, "samples": round(period_correlation(gen, period), 4),
-            "data": round(period_correlation(data, period), 4)}
+    return {"size": size, "period": period, "n": n, "samples": round(float(period_correlation(gen, period)), 4),
+            "data": round(float(period_correlation(data, period)), 4)}
 
 
 def leakage_levels(G, cls: str, fs: float, n: int = 48, seed: int = 0) -> dict:

@@ -54,6 +54,9 @@ CONFIGS = {
     # ... continued with D's minibatch-stddev group over the whole batch of 8 instead of groups of 4: D sees the
     # spread of twice as many samples at once, so a kind the generator no longer draws weighs more in it
     "cb2048_res128_nc_rf256_ema10_mb8": ("state", ["--mbstd-group", "8"]),
+    # ... and with L_repeat at weight 1 (every 8 iterations, half a batch drawn at twice the training size): the
+    # samples' layout repeating 2x2 at capture sizes, which a discriminator at 128^2 cannot see, is penalised
+    "cb2048_res128_nc_rf256_ema10_mb8_rep1": ("state", ["--repeat-weight", "1"]),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
     # the recipe of the first model through the gate (tile, 68 kimg), started fresh for the next class
     "cb2048_res128_nc_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
@@ -99,9 +102,14 @@ def run_segment(cmd: list[str], log: Path) -> tuple[int, float]:
 
 
 def kid_of(cls: str, model: Path, eval_res: int, n_kid: int, threads: int) -> dict:
+    """``eval_generator.py --kid-only`` of ``model`` (unconditional classes: with ``--repetition``, how much
+    its samples drawn larger repeat their training-size layout)."""
+    from tilegen_mi.classes import get_class
+
+    extra = [] if get_class(cls).conditional else ["--repetition"]
     out = subprocess.run(["nice", "-n", "10", sys.executable, str(ROOT / "scripts" / "eval_generator.py"),
                           "--class", cls, "--model", str(model), "--res", str(eval_res), "--capture-scale",
-                          "--kid-only", "--n-kid", str(n_kid), "--threads", str(threads), "--json"],
+                          "--kid-only", "--n-kid", str(n_kid), "--threads", str(threads), "--json", *extra],
                          capture_output=True, text=True)
     if out.returncode != 0:
         return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}"}
@@ -140,6 +148,9 @@ def _point(name: str, args, out: Path, snap: Path, cpu: float, wall, kimg) -> di
         point["kinds_samples"] = k["kinds"]["samples"]
         point["kinds_total_variation"] = k["kinds"]["total_variation"]
         point["kinds_recall"] = k["kinds"].get("recall")
+    if "repetition" in k:  # unconditional classes: the 2x2 repeat of samples drawn larger, against the data's
+        point["repetition"] = k["repetition"]["samples"]
+        point["repetition_data"] = k["repetition"]["data"]
     if "error" in k:
         point["eval_error"] = k["error"]
     return point

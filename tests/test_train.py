@@ -182,6 +182,37 @@ def test_resume_with_another_mbstd_group_changes_what_d_sees(tmp_path):
         resolve_options(argparse.Namespace(**{**vars(args), "mbstd_group": 0}))
 
 
+def test_repeat_loss_trains_unconditional_models_and_is_a_recipe_change(tmp_path):
+    """--repeat-weight: L_repeat (how much samples drawn at twice the training size repeat their layout 2x2) is
+    logged in [0, 1] when on and absent when off, its gradient reaches the generator, it may be switched on when
+    resuming (a recorded recipe change), and a conditional class refuses it with a one-line error."""
+    from tilegen_mi.errors import InputError
+    from tilegen_mi.training.options import COMMAND_LINE, resolve_options
+    from tilegen_mi.training.trainer import Trainer
+
+    opts = _opts("stone", repeat_weight=1.0, repeat_every=1)
+    _, out = _run(tmp_path, "rep", opts, 2)
+    vals = [ln["L_repeat"] for ln in map(json.loads, (out / "stats.jsonl").read_text().splitlines()) if "L_repeat" in ln]
+    assert vals and all(0.0 <= v <= 1.0 for v in vals)
+    _, off = _run(tmp_path, "off", _opts("stone"), 2)
+    assert not any("L_repeat" in ln for ln in (off / "stats.jsonl").read_text().splitlines())
+
+    t = Trainer(opts.copy(), _stand_in_bank(opts))
+    loss = t.repeat_loss()
+    assert loss.ndim == 0 and float(loss.detach()) > 0  # a fresh generator's tiled start grid repeats
+    loss.backward()
+    assert sum(float(p.grad.abs().sum()) for p in t.G.parameters() if p.grad is not None) > 0
+
+    args = argparse.Namespace(material_class="stone", out=str(off), resume=True, data=None, procedural=True,
+                              from_state=None, **{k: None for k in COMMAND_LINE})
+    o = resolve_options(argparse.Namespace(**{**vars(args), "repeat_weight": 0.5}))
+    assert o.repeat_weight == 0.5 and o.recipe_changes == [{"options": {"repeat_weight": 0.5}}]
+    with pytest.raises(InputError, match="--repeat-weight applies to unconditional classes"):
+        _opts("tile", repeat_weight=1.0)
+    with pytest.raises(InputError, match="--repeat-weight must be >= 0"):
+        _opts("stone", repeat_weight=-1.0)
+
+
 def test_refreshed_bank_is_a_function_of_its_replacement_count():
     """k replacements put item N + k of the stream into slot k mod N; restore() rebuilds any count from the
     initial bank, across wrap-arounds, and every refreshed item is new."""
@@ -663,20 +694,41 @@ def test_eval_field_scale_diagnostic_changes_only_the_field(tmp_path):
 
 
 def test_period_correlation_tells_repeating_layouts():
-    """period_correlation: 1 for maps that repeat exactly with the period, about 0 for white noise, and
-    lower than 1 once a non-repeating layout is added."""
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    import eval_generator as ev
+    """period_correlation: 1 for maps that repeat exactly with the period, about 0 for white noise, lower than
+    1 once a non-repeating layout is added, the same for every circular shift, and differentiable."""
+    from tilegen_mi.tiling import period_correlation
 
     g = torch.Generator().manual_seed(0)
     tile = torch.rand(4, 5, 32, 32, generator=g)
     periodic = tile.repeat(1, 1, 4, 4)
-    assert ev.period_correlation(periodic, 32) == pytest.approx(1.0, abs=1e-5)
+    assert float(period_correlation(periodic, 32)) == pytest.approx(1.0, abs=1e-5)
     noise = torch.rand(4, 5, 128, 128, generator=g)
-    assert abs(ev.period_correlation(noise, 32)) < 0.1
-    assert 0.2 < ev.period_correlation(periodic + torch.rand(4, 5, 128, 128, generator=g), 32, cell=1) < 0.9
+    assert abs(float(period_correlation(noise, 32))) < 0.1
+    mixed = periodic + torch.rand(4, 5, 128, 128, generator=g)
+    assert 0.2 < float(period_correlation(mixed, 32, cell=1)) < 0.9
+    assert float(period_correlation(torch.roll(mixed, (8, 24), (2, 3)), 32)) == pytest.approx(
+        float(period_correlation(mixed, 32)), abs=1e-5)
+    x = mixed.clone().requires_grad_(True)
+    period_correlation(x, 32).backward()
+    assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="multiples of cell"):
+        period_correlation(mixed, 30)
+
+
+def test_pilot_curve_point_of_an_unconditional_model_has_its_repeat(tmp_path):
+    """scripts/pilot_train.py: a curve point of an unconditional model carries the repeat of its samples drawn
+    larger (``eval_generator --repetition``) beside the data's, next to the KID."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import pilot_train
+
+    _, out = _run(tmp_path, "stone_rep", _opts("stone"), 2)
+    args = argparse.Namespace(cls="stone", eval_res=16, n_kid=8, threads=1)
+    point = pilot_train._point("tiny", args, tmp_path, out / "G_ema.safetensors", 1.0, 1.0, None)
+    assert "eval_error" not in point, point.get("eval_error")
+    assert point["kid_filterbank"] is not None
+    assert -1.0 <= point["repetition"] <= 1.0 and -1.0 <= point["repetition_data"] <= 1.0
 
 
 def test_pilot_stop_signal_counts_the_running_segment(tmp_path):

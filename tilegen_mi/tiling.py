@@ -11,7 +11,7 @@ import torch
 from .maps.color import luminance
 
 __all__ = ["seam_ratio", "channel_seam_ratios", "block_seam_ratios", "seam_score", "band_amplitudes",
-           "boundary_band"]
+           "boundary_band", "period_correlation"]
 
 
 def seam_ratio(x: torch.Tensor) -> float:
@@ -110,3 +110,30 @@ def seam_score(img: torch.Tensor, n: int, near: int = 2, far: int = 10) -> float
             ref = torch.cat([e[b - far:b - near + 1], e[b + near:b + far + 1]]).mean()
             scores.append(float(e[b] / ref.clamp_min(1e-12)))
     return max(scores)
+
+
+def period_correlation(x: torch.Tensor, period: int, cell: int = 8) -> torch.Tensor:
+    """How much the layout of periodic maps repeats with ``period`` pixels, differentiable.
+
+    The maps are averaged over ``cell`` x ``cell`` blocks (the layout, not the grain), each channel of each
+    map is standardised, and correlated with itself circularly shifted by ``period`` along x and along y; the
+    result is the mean over channels, both axes and the batch. About 0 for a layout that does not repeat, 1
+    for one that repeats exactly (a generator's tiled start grid drawn larger than its training size).
+
+    Args:
+        x: (B, C, H, W) maps, any range; H and W multiples of ``cell`` and larger than ``period``.
+        period: shift in pixels, a multiple of ``cell``.
+        cell: block size in pixels.
+
+    Returns:
+        A 0-dim tensor in [-1, 1].
+    """
+    if x.ndim != 4:
+        raise ValueError(f"period_correlation needs (B, C, H, W) maps, got shape {tuple(x.shape)}")
+    if cell < 1 or period % cell or x.shape[-1] % cell or x.shape[-2] % cell or period >= min(x.shape[-2:]):
+        raise ValueError(f"period_correlation: period {period} and sides {tuple(x.shape[-2:])} must be multiples "
+                         f"of cell {cell}, the period smaller than the sides")
+    y = torch.nn.functional.avg_pool2d(x.float(), cell)
+    y = (y - y.mean((2, 3), keepdim=True)) / y.std(dim=(2, 3), keepdim=True, unbiased=False).clamp_min(1e-6)
+    k = period // cell
+    return torch.stack([(y * torch.roll(y, k, d)).mean((2, 3)) for d in (2, 3)]).mean()

@@ -60,6 +60,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="group size of the discriminator's minibatch standard deviation: how many samples it "
                         "compares at once to see their spread (it has no weights, so also on --resume) "
                         f"{_d('mbstd_group')}")
+    p.add_argument("--repeat-weight", type=float,
+                   help="unconditional classes: weight of L_repeat, how much samples drawn at twice the training "
+                        "size repeat their layout at the training size (the start grid is tiled; a discriminator "
+                        f"at the training size cannot see the repeat; 0 = off; also on --resume) {_d('repeat_weight')}")
+    p.add_argument("--repeat-every", type=int, help=f"iterations between L_repeat terms {_d('repeat_every')}")
     p.add_argument("--seed", type=int, help=f"random seed {_d('seed')}")
     p.add_argument("--snap-min", type=float, help=f"minutes between checkpoints/sample sheets {_d('snap_min')}")
     p.add_argument("--log-every", type=int, help=f"iterations between stats lines {_d('log_every')}")

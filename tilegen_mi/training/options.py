@@ -3,7 +3,7 @@
 A run's resolved options are written to ``RUN_DIR/options.json`` (the dataclass fields in field order;
 ``recipe_changes`` only once there are some) and read back on ``--resume``. On resume only the schedule
 (:data:`RESUME_OVERRIDABLE`) and the recipe (:data:`RESUME_RECIPE`: loss weights, learning rate, bank refresh,
-EMA half-life) may change; a change is recorded in ``recipe_changes`` with the iteration it takes effect at.
+EMA half-life, D's minibatch-stddev group) may change; a change is recorded in ``recipe_changes`` with the iteration it takes effect at.
 
 A ``--snap-min`` longer than a quarter of a ``--minutes`` run is not refused: checkpoints are then written every
 quarter of the run (:func:`tilegen_mi.training.loop.snap_seconds`), so a killed run loses at most that much;
@@ -63,6 +63,9 @@ class TrainingOptions:
     mismatch_weight: float = 0.0     # conditional models: matching-aware D term (0 = off)
     mbstd_group: int = 4             # D's minibatch-stddev group size (samples whose spread D sees together;
     #                                  the batch is split into groups of this size)
+    repeat_weight: float = 0.0       # unconditional models: weight of L_repeat, how much samples drawn at twice
+    #                                  the training size repeat their layout at the training size (0 = off)
+    repeat_every: int = 8            # L_repeat interval (iterations)
     phase_align: bool = True         # conditional models: phase-aligned generator (L_shift identically 0)
     noise_per_channel: bool = False  # one noise strength per feature channel instead of one per layer; may
     #                                  be switched on when resuming (each layer's strength is copied to its channels)
@@ -117,7 +120,7 @@ class TrainingOptions:
             if value is None or not value > 0:
                 raise InputError(f"--{name.replace('_', '-')} must be a positive {kind}, got {value!r}")
 
-        for name in ("batch", "res", "cache_size", "log_every", "mbstd_group"):
+        for name in ("batch", "res", "cache_size", "log_every", "mbstd_group", "repeat_every"):
             positive(name, getattr(self, name), "integer")
         for name in ("kimg", "lr", "snap_min", "ema_kimg"):
             positive(name, getattr(self, name))
@@ -133,6 +136,11 @@ class TrainingOptions:
         if self.bank_refresh > 0 and self.data:
             raise InputError(f"--bank-refresh {self.bank_refresh:g} needs --procedural data: the items of --data "
                              f"{self.data} are fixed; drop --bank-refresh")
+        if self.repeat_weight is None or not self.repeat_weight >= 0:
+            raise InputError(f"--repeat-weight must be >= 0 (0 = off), got {self.repeat_weight!r}")
+        if self.repeat_weight > 0 and self.material_class is not None and get_class(self.material_class).conditional:
+            raise InputError(f"--repeat-weight applies to unconditional classes (stone, metal): a "
+                             f"{self.material_class} model's layout follows its pattern; drop --repeat-weight")
         if not self.feature_scale_jitter >= 1:
             raise InputError(f"--feature-scale-jitter must be >= 1 (1 = no jitter), got {self.feature_scale_jitter!r}")
         check_precision(self.precision)
@@ -183,11 +191,11 @@ RESUME_OVERRIDABLE = ("kimg", "minutes", "snap_min", "log_every", "threads", "de
 #: an AMX CPU does not continue in emulated bf16 on an AVX2 one; ``minutes`` limits one invocation, so a
 #: state saved by a time-boxed run does not stop the next one after the same time)
 RESUME_MACHINE = ("precision", "minutes")
-# loss weights, the learning rate, the bank refresh rate, the EMA half-life and D's minibatch-stddev group size
-# (it has no weights) may also be changed on resume, and per-channel noise switched on; the run then follows the
-# new recipe from that iteration on (recorded in options.json under recipe_changes)
+# loss weights (L_repeat's with its interval), the learning rate, the bank refresh rate, the EMA half-life and D's
+# minibatch-stddev group size (it has no weights) may also be changed on resume, and per-channel noise switched
+# on; the run then follows the new recipe from that iteration on (recorded in options.json under recipe_changes)
 RESUME_RECIPE = ("shift_weight", "r1_gamma", "lr", "mismatch_weight", "noise_per_channel", "bank_refresh", "ema_kimg",
-                 "mbstd_group")
+                 "mbstd_group", "repeat_weight", "repeat_every")
 
 
 def default(name: str):

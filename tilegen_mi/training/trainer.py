@@ -34,6 +34,7 @@ from ..nets import DiscriminatorConfig, GeneratorConfig, TileDiscriminator, Tile
 from ..nets.checkpoint import (load_tensors, optimizer_from_tensors, optimizer_to_tensors, prefixed,
                                rng_from_tensors, rng_to_tensors, save_generator, save_tensors, unprefixed)
 from ..sheets import SAMPLE_COLUMNS, save_material_sheet
+from ..tiling import period_correlation
 from .bank import MapBank
 from .state import load_state_file, non_finite
 from .distributed import allreduce_grads, broadcast_params, resolve_device
@@ -175,7 +176,8 @@ class Trainer:
         self.optD.step()
 
     def generator_step(self, pat, stats: dict) -> None:
-        """Non-saturating loss (+ L_shift for conditional models without phase alignment)."""
+        """Non-saturating loss (+ L_shift for conditional models without phase alignment, + L_repeat for
+        unconditional models with ``repeat_weight`` > 0)."""
         o, G, D = self.opts, self.G, self.D
         b = o.batch
         G.requires_grad_(True)
@@ -190,6 +192,11 @@ class Trainer:
                 l_shift = self.shift_loss(pat)
             loss_g = loss_g + l_shift * o.shift_weight * o.shift_every
             stats["L_shift"] = float(l_shift.detach())
+        if not o.conditional and o.repeat_weight > 0 and self.it % o.repeat_every == 0:
+            with self.autocast():
+                l_repeat = self.repeat_loss()
+            loss_g = loss_g + l_repeat * o.repeat_weight * o.repeat_every
+            stats["L_repeat"] = float(l_repeat.detach())
         self.optG.zero_grad(set_to_none=True)
         loss_g.backward()
         allreduce_grads(G, self.world)
@@ -220,6 +227,18 @@ class Trainer:
         o1 = G.synthesis(ws, pat, noise)
         o2 = G.synthesis(ws, torch.roll(pat, (dy, dx), dims=(2, 3)), G.shift_noise(noise, dy, dx, r))
         return (torch.roll(o1, (dy, dx), dims=(2, 3)) - o2).abs().mean()
+
+    def repeat_loss(self):
+        """L_repeat = max(0, :func:`~tilegen_mi.tiling.period_correlation` at a shift of the training size) of
+        half a batch of samples drawn at twice the training size (unconditional models). The start grid is tiled
+        at larger sizes, so only the spatial latent field and the noise keep such a sample from repeating 2x2,
+        and a discriminator at the training size cannot see the repeat; this term can."""
+        G, r = self.G, self.opts.res
+        b = max(2, self.opts.batch // 2)
+        z = torch.randn(b, G.z_dim, generator=self.gen).to(self.device)
+        noise = [torch.randn(b, *s, generator=self.gen).to(self.device) for s in G.noise_shapes(2 * r)]
+        x = G(z, None, noise=noise, size=2 * r)
+        return period_correlation(x.float(), r).clamp_min(0.0)
 
     # -- persistence --------------------------------------------------------------------------
     def state(self) -> tuple[dict, dict]:
