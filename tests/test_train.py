@@ -192,7 +192,8 @@ def test_repeat_loss_trains_unconditional_models_and_is_a_recipe_change(tmp_path
 
     opts = _opts("stone", repeat_weight=1.0, repeat_every=1)
     _, out = _run(tmp_path, "rep", opts, 2)
-    vals = [ln["L_repeat"] for ln in map(json.loads, (out / "stats.jsonl").read_text().splitlines()) if "L_repeat" in ln]
+    lines = [json.loads(ln) for ln in (out / "stats.jsonl").read_text().splitlines()]
+    vals = [ln["L_repeat"] for ln in lines if "L_repeat" in ln]
     assert vals and all(0.0 <= v <= 1.0 for v in vals)
     _, off = _run(tmp_path, "off", _opts("stone"), 2)
     assert not any("L_repeat" in ln for ln in (off / "stats.jsonl").read_text().splitlines())

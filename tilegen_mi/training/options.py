@@ -2,8 +2,9 @@
 
 A run's resolved options are written to ``RUN_DIR/options.json`` (the dataclass fields in field order;
 ``recipe_changes`` only once there are some) and read back on ``--resume``. On resume only the schedule
-(:data:`RESUME_OVERRIDABLE`) and the recipe (:data:`RESUME_RECIPE`: loss weights, learning rate, bank refresh,
-EMA half-life, D's minibatch-stddev group) may change; a change is recorded in ``recipe_changes`` with the iteration it takes effect at.
+(:data:`RESUME_OVERRIDABLE`) and the recipe (:data:`RESUME_RECIPE`: loss weights, L_repeat's interval, learning
+rate, bank refresh, EMA half-life, D's minibatch-stddev group) may change; a change is recorded in
+``recipe_changes`` with the iteration it takes effect at.
 
 A ``--snap-min`` longer than a quarter of a ``--minutes`` run is not refused: checkpoints are then written every
 quarter of the run (:func:`tilegen_mi.training.loop.snap_seconds`), so a killed run loses at most that much;
