@@ -36,9 +36,9 @@ Metrics (per class; all maps in [0, 1], generator at its training resolution unl
   recall, the share of the kind's reference items that the samples reach (improved recall, k = 3), next to
   the floor set's. A prior that drops or over-draws a kind shows here even when its KID is low.
 * ``repetition`` (unconditional; with ``--kid-only`` only under ``--repetition``): how much 4x-size samples
-  repeat their training-size layout (:func:`tilegen_mi.tiling.period_correlation` of 8x8-block means at a shift of one training
-  size: 0 none, 1 exact), next to held-out procedural items of that size; the learned constant is tiled, so
-  only the spatial latent field varies the layout.
+  repeat their training-size layout (:func:`tilegen_mi.tiling.period_correlation` of 8x8-block means at a
+  shift of one training size: 0 none, 1 exact), next to held-out procedural items of that size; the learned
+  constant is tiled, so only the spatial latent field varies the layout.
 * ``leakage`` (unconditional; only under ``--leakage``): the placement-averaged highlight leakage
   (:func:`tilegen_mi.capture.target.placement_leakage`) of samples at the capture size (256²), next to held-out
   procedural items of that size at the same feature scale (:func:`leakage_levels`): how much a material with

@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 
 from .maps.color import luminance
+from .shapes import check_shape
 
 __all__ = ["seam_ratio", "channel_seam_ratios", "block_seam_ratios", "seam_score", "band_amplitudes",
            "boundary_band", "period_correlation"]
@@ -128,8 +129,7 @@ def period_correlation(x: torch.Tensor, period: int, cell: int = 8) -> torch.Ten
     Returns:
         A 0-dim tensor in [-1, 1].
     """
-    if x.ndim != 4:
-        raise ValueError(f"period_correlation needs (B, C, H, W) maps, got shape {tuple(x.shape)}")
+    check_shape(x, "B,C,H,W", "period_correlation maps")
     if cell < 1 or period % cell or x.shape[-1] % cell or x.shape[-2] % cell or period >= min(x.shape[-2:]):
         raise ValueError(f"period_correlation: period {period} and sides {tuple(x.shape[-2:])} must be multiples "
                          f"of cell {cell}, the period smaller than the sides")

@@ -103,8 +103,10 @@ class Trainer:
         on = enabled and self.precision.precision == "bf16"
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=on)
 
-    def _noise(self, b):
-        return [torch.randn(b, *s, generator=self.gen).to(self.device) for s in self.G.noise_shapes(self.opts.res)]
+    def _noise(self, b, size: int | None = None):
+        """Fresh noise inputs for ``b`` samples of ``size`` (default the training resolution), from the run's RNG."""
+        return [torch.randn(b, *s, generator=self.gen).to(self.device)
+                for s in self.G.noise_shapes(size or self.opts.res)]
 
     def _joint_roll(self, maps, pat):
         r = maps.shape[-1]
@@ -236,9 +238,8 @@ class Trainer:
         G, r = self.G, self.opts.res
         b = max(2, self.opts.batch // 2)
         z = torch.randn(b, G.z_dim, generator=self.gen).to(self.device)
-        noise = [torch.randn(b, *s, generator=self.gen).to(self.device) for s in G.noise_shapes(2 * r)]
-        x = G(z, None, noise=noise, size=2 * r)
-        return period_correlation(x.float(), r).clamp_min(0.0)
+        x = G(z, None, noise=self._noise(b, 2 * r), size=2 * r)
+        return period_correlation(x, r).clamp_min(0.0)
 
     # -- persistence --------------------------------------------------------------------------
     def state(self) -> tuple[dict, dict]:
