@@ -57,6 +57,8 @@ CONFIGS = {
     # ... and with L_repeat at weight 1 (every 8 iterations, half a batch drawn at twice the training size): the
     # samples' layout repeating 2x2 at capture sizes, which a discriminator at 128^2 cannot see, is penalised
     "cb2048_res128_nc_rf256_ema10_mb8_rep1": ("state", ["--repeat-weight", "1"]),
+    # ... continued at a quarter of that weight once the repeat is below the data's and KID rises
+    "cb2048_res128_nc_rf256_ema10_mb8_rep025": ("state", ["--repeat-weight", "0.25"]),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
     # the recipe of the first model through the gate (tile, 68 kimg), started fresh for the next class
     "cb2048_res128_nc_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
