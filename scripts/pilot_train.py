@@ -67,6 +67,11 @@ CONFIGS = {
     "cb2048_res128_nc_rf256_ema10_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
                                                      "--noise-per-channel", "--bank-refresh", "256",
                                                      "--ema-kimg", "10"]),
+    # ... and with the matching-aware D term from the start (real maps paired with another item's pattern count
+    # as fake), which made the 64² leather model follow its creases
+    "cb2048_res128_nc_rf256_ema10_mm1_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
+                                                         "--noise-per-channel", "--bank-refresh", "256",
+                                                         "--ema-kimg", "10", "--mismatch-weight", "1"]),
     # 64² crops of the same feature size in pixels as the 128² capture-scale data (tile: feature scale 3)
     "cb1024_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "1024", "--batch", "16"]),
     "cb2048_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "2048", "--batch", "16"]),
