@@ -31,6 +31,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: the options of the 16-channel capture-scale recipe that every class since tile starts fresh with
+_FRESH_128 = ["--res", "128", "--channel-base", "2048", "--batch", "8", "--noise-per-channel"]
+_FRESH_128_RF_EMA = _FRESH_128 + ["--bank-refresh", "256", "--ema-kimg", "10"]
+
 #: name -> (how it starts, options). "fresh": a new run, created with the options. "state": resumed from a
 #: compact state (``--from-state FILE``, default the class's committed state) with the options as recipe
 #: changes (``tilegen train --resume`` accepts the loss weights, the learning rate, the bank refresh rate and
@@ -61,17 +65,12 @@ CONFIGS = {
     "cb2048_res128_nc_rf256_ema10_mb8_rep025": ("state", ["--repeat-weight", "0.25"]),
     "cb2048_res128": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8"]),
     # the recipe of the first model through the gate (tile, 68 kimg), started fresh for the next class
-    "cb2048_res128_nc_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
-                                         "--noise-per-channel"]),
+    "cb2048_res128_nc_fresh": ("fresh", _FRESH_128),
     # ... with the stone run's later additions from the start: bank refresh 256 per kimg and a 10-kimg G_ema half-life
-    "cb2048_res128_nc_rf256_ema10_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
-                                                     "--noise-per-channel", "--bank-refresh", "256",
-                                                     "--ema-kimg", "10"]),
+    "cb2048_res128_nc_rf256_ema10_fresh": ("fresh", _FRESH_128_RF_EMA),
     # ... and with the matching-aware D term from the start (real maps paired with another item's pattern count
     # as fake), which made the 64² leather model follow its creases
-    "cb2048_res128_nc_rf256_ema10_mm1_fresh": ("fresh", ["--res", "128", "--channel-base", "2048", "--batch", "8",
-                                                         "--noise-per-channel", "--bank-refresh", "256",
-                                                         "--ema-kimg", "10", "--mismatch-weight", "1"]),
+    "cb2048_res128_nc_rf256_ema10_mm1_fresh": ("fresh", _FRESH_128_RF_EMA + ["--mismatch-weight", "1"]),
     # 64² crops of the same feature size in pixels as the 128² capture-scale data (tile: feature scale 3)
     "cb1024_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "1024", "--batch", "16"]),
     "cb2048_res64": ("fresh", ["--res", "64", "--feature-scale", "3", "--channel-base", "2048", "--batch", "16"]),
